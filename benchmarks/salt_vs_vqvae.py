@@ -46,10 +46,12 @@ class SaltBenchConfig:
     out: Path = Path("outputs/salt_vs_vqvae")
     # Existing synthetic dataset to use; None generates one under out/dataset.
     dataset_root: Path | None = None
-    num_episodes: int = 2000
+    # 5,000 episodes: with 1,000 training episodes L_align memorises the training instructions instead of
+    # reading verbs from the motion (docs/salt.md, "What was tried").
+    num_episodes: int = 5000
     dataset_seed: int = 0
     # Held-out fraction of episodes (tokenizers train on the rest; probes and L1 use the held-out ones).
-    val_fraction: float = 0.5
+    val_fraction: float = 0.2
     # Tokenizer: latent width = LM hidden size; 7 x 256 codes (VQVAEConfig defaults).
     latent_dim: int = 64
     steps: int = 1500
@@ -63,7 +65,7 @@ class SaltBenchConfig:
     )  # fmt: skip
     # SALT: lambda sweep (at sweep_seed), then the chosen lambda at every seed. A 0 in the sweep is the
     # ablation "same model and codebook mode as SALT, no alignment" (never chosen).
-    lambdas: list[float] = field(default_factory=lambda: [0.03, 0.1, 0.3, 1.0])
+    lambdas: list[float] = field(default_factory=lambda: [0.01, 0.03, 0.1, 0.3])
     sweep_seed: int = 0
     seeds: list[int] = field(default_factory=lambda: [1, 2, 3])
     # Extra SALT flags (e.g. ["--tokenizer.align.max_chunks=16"]).

@@ -76,6 +76,15 @@ from lerobot_salt.tokenizers.training import TOKENIZER_DIR, TokenizerDatasetConf
 
 logger = logging.getLogger(__name__)
 
+# Stages of the current run_stages call that found their output and did nothing (their recorded time stays).
+_SKIPPED: set[str] = set()
+
+
+def _skip(stage: str, message: str, *args: Any) -> None:
+    """Log that ``stage`` found its output and is skipped (``run_stages`` keeps its earlier wall time)."""
+    _SKIPPED.add(stage)
+    logger.info(f"stage {stage}: {message}", *args)
+
 
 TOKENIZERS = ("bin", "fast", "vqvae", "salt")
 
@@ -107,6 +116,8 @@ class DemoTokenizersConfig:
     # Encoder MLP widths of VQ-VAE and SALT. Their latent width is the instruction LM's hidden size (SALT
     # ties them), so both have the same capacity.
     encoder_hidden: list[int] = field(default_factory=lambda: [256, 256])
+    # Commitment weight of VQ-VAE and SALT (configs/tokenizer/vqvae.json's tuned value).
+    commitment_weight: float = 0.25
     # SALT's alignment weight lambda.
     align_weight: float = 0.1
     # Bin: bins per dimension.
@@ -186,7 +197,7 @@ def stage_dataset(cfg: DemoConfig) -> Path:
                 f"{root} was generated with other settings ({changed}); choose another --output_dir, "
                 f"or delete {root} to regenerate it"
             )
-        logger.info("stage dataset: %s exists with the same config, skipped", root)
+        _skip("dataset", "%s exists with the same config, skipped", root)
         return root
     return make_dataset(cfg.dataset, root, cfg.repo_id)
 
@@ -202,11 +213,7 @@ def stage_dataset_summary(cfg: DemoConfig) -> Path:
         )
     dataset_made = info.stat().st_mtime
     if path.is_file() and path.stat().st_mtime >= dataset_made:
-        logger.info(
-            "stage dataset_summary: %s exists, skipped\n%s",
-            path,
-            format_summary(json.loads(path.read_text())),
-        )
+        _skip("dataset_summary", "%s exists, skipped\n%s", path, format_summary(json.loads(path.read_text())))
         return out
     logger.info("Dataset summary\n%s", format_summary(write_summary(dataset_dir(cfg), out)))
     return out
@@ -260,7 +267,7 @@ def stage_instruction_lm(cfg: DemoConfig) -> Path:
     """Pretrain the small instruction LM on the dataset's task strings (``lerobot-salt-build-lm``'s builder)."""
     out = lm_dir(cfg)
     if (out / BUILD_INFO_NAME).is_file():
-        logger.info("stage instruction_lm: %s exists, skipped", out)
+        _skip("instruction_lm", "%s exists, skipped", out)
         return out
     instructions = episode_instructions(_need(dataset_dir(cfg) / "meta", "dataset").parent)
     texts = [instructions[i] for i in sorted(instructions)]
@@ -276,7 +283,7 @@ def tokenizer_configs(cfg: DemoConfig) -> dict[str, TrainTokenizerConfig]:
     """The four ``lerobot-salt-train-tokenizer`` configs of stage ``tokenizers``.
 
     VQ-VAE and SALT share architecture (latent width = the LM's hidden size), codebooks, schedule and seed;
-    SALT only adds the alignment loss through the stage-3 LM (and its default learnable codebooks).
+    SALT only adds the alignment loss through the stage-3 LM.
     """
     t = cfg.tokenizers
     data = TokenizerDatasetConfig(
@@ -290,6 +297,7 @@ def tokenizer_configs(cfg: DemoConfig) -> dict[str, TrainTokenizerConfig]:
         "codebook_size": t.codebook_size,
         "latent_dim": cfg.lm.hidden_size,
         "encoder_hidden": list(t.encoder_hidden),
+        "commitment_weight": t.commitment_weight,
     }
     schedule = {
         "steps": t.steps, "batch_size": t.batch_size, "lr": t.lr, "warmup_steps": min(t.warmup_steps, t.steps),
@@ -318,11 +326,13 @@ def stage_tokenizers(cfg: DemoConfig) -> Path:
     """Fit Bin and FAST, train VQ-VAE and SALT, with the tokenizer CLI's ``run`` (a finished one is skipped)."""
     _need(dataset_dir(cfg) / "meta" / "info.json", "dataset")
     _need(lm_dir(cfg) / BUILD_INFO_NAME, "instruction_lm")
+    trained = 0
     for name, train_cfg in tokenizer_configs(cfg).items():
         out = tokenizer_run_dir(cfg, name)
         if (out / "metrics.json").is_file():
             logger.info("stage tokenizers: %s exists, skipped", out / "metrics.json")
             continue
+        trained += 1
         train_cfg.resume = (out / "checkpoints" / "last").exists()  # an interrupted run continues
         start = time.perf_counter()
         metrics = run(train_cfg)
@@ -330,6 +340,8 @@ def stage_tokenizers(cfg: DemoConfig) -> Path:
             "tokenizer %s: %.2f tokens/chunk, held-out L1 %.4f (%.1f s)",
             name, metrics["tokens_per_chunk"], metrics["heldout"]["l1"], time.perf_counter() - start,
         )  # fmt: skip
+    if not trained:
+        _SKIPPED.add("tokenizers")
     return cfg.output_dir / "tokenizers"
 
 
@@ -362,7 +374,7 @@ def stage_compare(cfg: DemoConfig) -> Path:
     metrics_files = [_need(tokenizer_run_dir(cfg, n) / "metrics.json", "tokenizers") for n in TOKENIZERS]
     path = out / "compare.json"
     if path.is_file() and path.stat().st_mtime >= max(m.stat().st_mtime for m in metrics_files):
-        logger.info("stage compare: %s exists, skipped\n%s", path, (out / "compare.md").read_text())
+        _skip("compare", "%s exists, skipped\n%s", path, (out / "compare.md").read_text())
         return out
     root = dataset_dir(cfg)
     _need(root / LABELS_FILE, "dataset")
@@ -489,7 +501,7 @@ def stage_policy(cfg: DemoConfig) -> Path:
     out = cfg.output_dir / "policy"
     report_path = out / "report.json"
     if report_path.is_file():
-        logger.info("stage policy: %s exists, skipped\n%s", report_path, report_path.read_text())
+        _skip("policy", "%s exists, skipped\n%s", report_path, report_path.read_text())
         return out
     _need(tokenizer_run_dir(cfg, "salt") / TOKENIZER_DIR, "tokenizers")
     _need(lm_dir(cfg) / BUILD_INFO_NAME, "instruction_lm")
@@ -539,11 +551,13 @@ def run_stages(cfg: DemoConfig) -> dict[str, Path]:
     """Run the selected stages in pipeline order; returns each stage's output path.
 
     Each stage's wall time is logged and merged into ``output_dir/timings.json`` (seconds per stage, plus
-    ``total`` of the stages recorded there).
+    ``total`` of the stages recorded there). A stage that finds its output and skips keeps the time recorded
+    when it ran, so ``timings.json`` always says what each stage costs.
     """
     selected = [name for name in STAGES if not cfg.stages or name in cfg.stages]
     timings_path = cfg.output_dir / "timings.json"
     outputs = {}
+    _SKIPPED.clear()
     for name in selected:
         start = time.perf_counter()
         logger.info("=== stage %s ===", name)
@@ -551,6 +565,8 @@ def run_stages(cfg: DemoConfig) -> dict[str, Path]:
         seconds = time.perf_counter() - start
         logger.info("stage %s: %s (%.1f s)", name, outputs[name], seconds)
         timings = json.loads(timings_path.read_text()) if timings_path.is_file() else {}
+        if name in _SKIPPED and name in timings:
+            continue
         timings.pop("total", None)
         timings[name] = round(seconds, 2)
         timings = {k: timings[k] for k in STAGES if k in timings}

@@ -24,10 +24,12 @@ lazily), and only its input embeddings carry gradient back. The quantized latent
 *encoder* always receives the alignment gradient (straight-through). What the *codebooks* receive depends on
 their mode:
 
-- ``learnable_codebook=True`` (SALT's default here): the codebooks are parameters and each selected code
-  ``c_g[k_g]`` receives ``dL_align/dq`` too (plus the codebook loss); the optimizer moves them.
-- ``learnable_codebook=False`` (EMA, miniVLA's VQ-VAE): codebooks get no gradient at all; they follow the
-  encoder outputs by EMA, so alignment shapes them only indirectly, through where it moves ``z``.
+- ``learnable_codebook=False`` (EMA, the default, as for the VQ-VAE): codebooks get no gradient at all; each
+  code follows the mean of the encoder outputs assigned to it, so alignment shapes the codebooks through where
+  it moves ``z``: when the encoder pulls one verb's chunks apart from another's, the codes follow them.
+- ``learnable_codebook=True``: the codebooks are parameters and each selected code ``c_g[k_g]`` receives
+  ``dL_align/dq`` too (plus the codebook loss); the optimizer moves them. On the synthetic benchmark this gave
+  less verb information at more reconstruction error than EMA (docs/salt.md, "What was tried").
 
 **Episode batching.** All chunks of an episode form one prefix, in time order. An episode with more than
 ``align.max_chunks`` chunks is capped: its prefix keeps ``max_chunks`` chunks at evenly spaced positions
@@ -120,14 +122,16 @@ class AlignConfig:
 class SaltConfig(VQVAEConfig):
     """A residual VQ-VAE trained with SALT's alignment loss; saved as ``vqvae``.
 
-    Differs from ``VQVAEConfig`` in two defaults: the latent width is Qwen2.5-0.5B's hidden size (the paper
-    ties them), and the codebooks are learnable so the alignment gradient reaches them directly.
+    Differs from ``VQVAEConfig`` in one default: the latent width is Qwen2.5-0.5B's hidden size (the paper
+    ties them). Everything else, the codebook mode included, is the VQ-VAE's, so a SALT run and a VQ-VAE run
+    with the same flags differ only by ``lambda * L_align``.
     """
 
     # Latent / code width = the LM's hidden size (Qwen2.5-0.5B: 896).
     latent_dim: int = 896
-    # Codebooks trained by gradient, so L_align reaches them (False: EMA, alignment reaches the encoder only).
-    learnable_codebook: bool = True
+    # EMA codebooks, like the VQ-VAE: L_align reaches the encoder (straight-through) and the codes follow it.
+    # True trains the codes by gradient as well (module docstring).
+    learnable_codebook: bool = False
     # The alignment loss.
     align: AlignConfig = field(default_factory=AlignConfig)
 

@@ -267,7 +267,11 @@ class ActionTokenizer(nn.Module, abc.ABC):
         return tok.eval()
 
     def push_to_hub(
-        self, repo_id: str, private: bool | None = None, token: str | None = None, commit_message: str | None = None
+        self,
+        repo_id: str,
+        private: bool | None = None,
+        token: str | None = None,
+        commit_message: str | None = None,
     ) -> str:
         """Upload the artifact to the Hub; returns the commit URL."""
         api = HfApi(token=token)
@@ -275,6 +279,8 @@ class ActionTokenizer(nn.Module, abc.ABC):
         with tempfile.TemporaryDirectory() as tmp:
             self._write(Path(tmp))
             info = api.upload_folder(
-                repo_id=repo_id, folder_path=tmp, commit_message=commit_message or f"Upload {self.config.type} tokenizer"
+                repo_id=repo_id,
+                folder_path=tmp,
+                commit_message=commit_message or f"Upload {self.config.type} tokenizer",
             )
         return str(info)

@@ -23,7 +23,6 @@ import torch
 EPS = 1e-8
 
 
-
 @dataclass(frozen=True)
 class ActionStats:
     """Per-dimension normalization statistics saved with every tokenizer.
@@ -55,7 +54,9 @@ def _range(stats: ActionStats, like: torch.Tensor) -> tuple[torch.Tensor, torch.
     return q01, torch.where(denom == 0, torch.full_like(denom, EPS), denom)
 
 
-def compute_action_stats(actions: np.ndarray | torch.Tensor, gripper_dims: tuple[int, ...] = (6,)) -> ActionStats:
+def compute_action_stats(
+    actions: np.ndarray | torch.Tensor, gripper_dims: tuple[int, ...] = (6,)
+) -> ActionStats:
     """Quantile statistics of raw actions.
 
     Args:

@@ -69,8 +69,9 @@ class VQVAEConfig(TokenizerConfig):
     # decay is short) falls below this; 0 disables. 0.05 with decay 0.8 means "unused for ~15 steps" for a
     # code used once per batch, which keeps usage healthy without churning codes that are merely rare.
     threshold_dead_code: float = 0.05
-    # Train the codebooks by gradient (nn.Parameter) instead of EMA buffers; SALT sets this so the alignment
-    # gradient reaches the codebooks (see lerobot_salt.tokenizers.rvq for exactly how each mode updates).
+    # Train the codebooks by gradient (nn.Parameter) instead of EMA buffers, so that a downstream loss (SALT's
+    # alignment) reaches the codes directly (see lerobot_salt.tokenizers.rvq for exactly how each mode updates).
+    # SALT keeps EMA by default: it measured better (docs/salt.md, "What was tried").
     learnable_codebook: bool = False
 
     def __post_init__(self) -> None:

@@ -90,6 +90,7 @@ def test_demo_runs_every_stage_and_resumes(tmp_path, monkeypatch, capsys):
     _run(monkeypatch, f"--output_dir={out}", *TINY)  # resumes: nothing is redone
     assert {p: p.stat().st_mtime_ns for p in outputs} == stamps
     assert capsys.readouterr().err.count("skipped") == 2 + 1 + 4 + 1 + 1
+    assert json.loads((out / "timings.json").read_text()) == timings  # skipped stages keep their real cost
 
     (out / "compare" / "compare.json").unlink()  # a missing stage output is redone alone
     _run(monkeypatch, f"--output_dir={out}", "--stages=[compare]", *TINY)
@@ -108,7 +109,7 @@ def test_vqvae_and_salt_differ_only_by_alignment(tmp_path):
     vq, salt = cfgs["vqvae"], cfgs["salt"]
     plain = dataclasses.asdict(salt.tokenizer.vqvae_config())
     differ = {k for k, v in dataclasses.asdict(vq.tokenizer).items() if plain[k] != v}
-    assert differ <= {"learnable_codebook"}  # SALT's gradient-trained codebooks (its paper default)
+    assert not differ  # same architecture, codebook mode and recipe: only the alignment loss differs
     assert salt.tokenizer.align.lm == str(tmp_path / "backbones" / "lm")
     for name in ("steps", "batch_size", "lr", "seed", "warmup_steps", "lr_decay_steps"):
         assert getattr(vq, name) == getattr(salt, name), name

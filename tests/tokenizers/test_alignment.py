@@ -52,7 +52,7 @@ def objective(lm_dir, cfg: SaltConfig | None = None, eps=None, seed=0) -> tuple[
 def test_salt_config_registers_and_builds_a_vqvae(tiny_lm_dir):
     obj, _ = objective(tiny_lm_dir)
     assert type(obj.tokenizer) is VQVAETokenizer and obj.tokenizer.config.type == "vqvae"
-    assert obj.tokenizer.config.learnable_codebook is True  # SALT's default: alignment reaches the codes
+    assert obj.tokenizer.config.learnable_codebook is False  # EMA, as the VQ-VAE
     assert SaltConfig().latent_dim == 896  # Qwen2.5-0.5B's hidden size
     with pytest.raises(ValueError, match="hidden size 64 but the tokenizer's latent_dim is 32"):
         objective(tiny_lm_dir, SaltConfig(latent_dim=32, encoder_hidden=[32], num_quantizers=2, codebook_size=8,
@@ -235,3 +235,22 @@ def test_frozen_lm_loader_resolves_dtype(tiny_lm_dir):
     assert lm.dtype == torch.float32 and not lm.training  # bf16 only on a CUDA device that supports it
     lm, _ = load_frozen_lm(str(tiny_lm_dir), "bfloat16", "cpu")
     assert lm.dtype == torch.bfloat16
+
+
+def test_prefix_noise_is_relative_and_training_only(tiny_lm_dir):
+    obj, eps = objective(tiny_lm_dir, salt_config(tiny_lm_dir, prefix_noise=0.5))
+    ref, _ = objective(tiny_lm_dir)  # same seed, same weights, no noise
+    batch = collate_episodes(eps, obj.tokenizer.stats, 8)
+    for o in (obj, ref):
+        o.eval()
+        o.log_gain.data.fill_(float(np.log(0.05)))
+    with torch.no_grad():
+        latents = obj.tokenizer(batch.chunks).latents
+        clean = ref.alignment(latents, batch).loss
+        torch.testing.assert_close(obj.alignment(latents, batch).loss, clean)  # eval: no noise
+        obj.train()
+        obj.gain_initialized.fill_(True)  # keep the gain fixed
+        noisy = [float(obj.alignment(latents, batch).loss) for _ in range(2)]
+    assert noisy[0] != noisy[1] and all(abs(n - float(clean)) > 1e-6 for n in noisy)
+    with pytest.raises(ValueError, match="prefix_noise"):
+        AlignConfig(prefix_noise=-1.0)
