@@ -67,7 +67,10 @@ def wilson_interval(successes: int, episodes: int, z: float = Z_95) -> tuple[flo
     p, z2 = successes / episodes, z * z
     center = (p + z2 / (2 * episodes)) / (1 + z2 / episodes)
     half = z * math.sqrt(p * (1 - p) / episodes + z2 / (4 * episodes * episodes)) / (1 + z2 / episodes)
-    return max(0.0, center - half), min(1.0, center + half)
+    # The bounds at 0 and n successes are exactly 0 and 1; in floating point center - half can be 1e-17.
+    low = 0.0 if successes == 0 else max(0.0, center - half)
+    high = 1.0 if successes == episodes else min(1.0, center + half)
+    return low, high
 
 
 def success_rate(successes: int, episodes: int) -> Rate:
@@ -179,8 +182,8 @@ def plot_success(report: dict[str, Any], path: str | os.PathLike) -> None:
         (0.2, "any_step", "any step (LeRobot)"),
     ):
         rates = [100 * r[rule]["rate"] for r in rows]
-        errors = [[rate - 100 * r[rule]["ci_low"] for rate, r in zip(rates, rows, strict=True)],
-                  [100 * r[rule]["ci_high"] - rate for rate, r in zip(rates, rows, strict=True)]]  # fmt: skip
+        errors = [[max(0.0, rate - 100 * r[rule]["ci_low"]) for rate, r in zip(rates, rows, strict=True)],
+                  [max(0.0, 100 * r[rule]["ci_high"] - rate) for rate, r in zip(rates, rows, strict=True)]]  # fmt: skip
         ax.bar([i + offset for i in range(len(names))], rates, width=0.4, yerr=errors, capsize=3, label=label)
     ax.set_xticks(range(len(names)), names)
     ax.set_ylim(0, 100)

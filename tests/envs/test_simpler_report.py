@@ -39,6 +39,7 @@ def test_wilson_interval_matches_scipy(k, n):
 
 def test_wilson_interval_edges():
     assert wilson_interval(0, 0) == (0.0, 1.0)
+    assert all(wilson_interval(0, n)[0] == 0.0 and wilson_interval(n, n)[1] == 1.0 for n in range(1, 200))
     assert wilson_interval(0, 24)[1] == pytest.approx(1.959963984540054**2 / (24 + 1.959963984540054**2))
     with pytest.raises(ValueError, match="5 of 4"):
         wilson_interval(5, 4)
@@ -89,8 +90,9 @@ def test_summary_warns_on_uneven_coverage_and_rejects_foreign_json():
         )
 
 
-def test_report_cli_writes_json_and_png(tmp_path):
-    info = eval_info({"spoon": ([True, False], [1.0, 0.0])})
+@pytest.mark.parametrize("finals", [[1.0, 0.0], [0.0, 0.0], [1.0, 1.0]])  # no success / all: degenerate CIs
+def test_report_cli_writes_json_and_png(tmp_path, finals):
+    info = eval_info({"spoon": ([bool(f) for f in finals], finals)})
     (tmp_path / "eval_info.json").write_text(json.dumps(info))
     cfg = SimplerReportConfig(
         eval_dir=tmp_path, task="spoon", episodes_per_task=2, max_steps=5, asset_dir=str(SHARED_ASSETS)
@@ -100,7 +102,7 @@ def test_report_cli_writes_json_and_png(tmp_path):
     assert (tmp_path / "simpler_success.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert report["episodes"][1] == {
         "task": "spoon", "rollout": 1, "episode_id": 1, "repeat": 0, "seed": 1001, "steps": 5,
-        "final_step_success": False, "any_step_success": False,
+        "final_step_success": bool(finals[1]), "any_step_success": bool(finals[1]),
     }  # fmt: skip
     with pytest.raises(FileNotFoundError, match="--output_dir as --eval_dir"):
         simpler_report(SimplerReportConfig(eval_dir=tmp_path / "nowhere"))
