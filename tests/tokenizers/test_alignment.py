@@ -254,3 +254,31 @@ def test_prefix_noise_is_relative_and_training_only(tiny_lm_dir):
     assert noisy[0] != noisy[1] and all(abs(n - float(clean)) > 1e-6 for n in noisy)
     with pytest.raises(ValueError, match="prefix_noise"):
         AlignConfig(prefix_noise=-1.0)
+
+
+@pytest.mark.parametrize("name", ["salt", "salt_tiny"])
+def test_shipped_salt_configs_are_the_vqvae_recipe_plus_alignment(name):
+    """configs/tokenizer/salt*.json decode as CLI configs and differ from vqvae.json only by the LM side."""
+    from pathlib import Path
+
+    import draccus
+
+    from lerobot_salt.tokenizers.training import TrainTokenizerConfig
+
+    root = Path(__file__).resolve().parents[2] / "configs" / "tokenizer"
+    salt, vq = (json.loads((root / f"{n}.json").read_text()) for n in (name, "vqvae"))
+    cfg = draccus.decode(
+        TrainTokenizerConfig, {"dataset": {"repo_id": "local/x"}, "output_dir": "out", **salt}
+    )
+    assert (
+        isinstance(cfg.tokenizer, SaltConfig)
+        and cfg.tokenizer.align.weight == salt["tokenizer"]["align"]["weight"]
+    )
+    assert cfg.tokenizer.latent_dim == {"salt": 896, "salt_tiny": 64}[name]  # the LM's hidden size
+    s_tok, v_tok = salt.pop("tokenizer"), vq.pop("tokenizer")
+    assert salt == vq  # same schedule, lr, seed
+    assert {k for k in s_tok.keys() | v_tok.keys() if s_tok.get(k) != v_tok.get(k)} == {
+        "type",
+        "latent_dim",
+        "align",
+    }
