@@ -23,7 +23,6 @@ import abc
 import json
 import math
 import os
-import shutil
 import tempfile
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -35,6 +34,7 @@ from huggingface_hub import HfApi, ModelCard, snapshot_download
 from safetensors.torch import load_file, save_file
 from torch import nn
 
+from lerobot_salt.atomic import atomic_directory
 from lerobot_salt.tokenizers.normalization import ActionStats, normalize_actions, unnormalize_actions
 
 CONFIG_NAME = "tokenizer_config.json"
@@ -225,20 +225,8 @@ class ActionTokenizer(nn.Module, abc.ABC):
     def save_pretrained(self, save_directory: str | os.PathLike) -> Path:
         """Write the artifact atomically: into a sibling temp dir, then renamed into place."""
         target = Path(save_directory)
-        target.parent.mkdir(parents=True, exist_ok=True)
-        tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.partial-", dir=target.parent))
-        try:
+        with atomic_directory(target) as tmp:
             self._write(tmp)
-            if target.exists():
-                old = target.with_name(f".{target.name}.old-{os.getpid()}")
-                target.rename(old)
-                tmp.rename(target)
-                shutil.rmtree(old)
-            else:
-                tmp.rename(target)
-        finally:
-            if tmp.exists():
-                shutil.rmtree(tmp)
         return target
 
     @classmethod
