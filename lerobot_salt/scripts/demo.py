@@ -166,6 +166,9 @@ class DemoConfig:
     # The verb probe (stage `compare`; lerobot-salt-probe's protocol with fewer epochs); classes with fewer than
     # num_folds episodes are dropped.
     probe: ProbeConfig = field(default_factory=_demo_probe)
+    # Tokenizers the probe reads (the others get rate and L1 only). Bin's 56 tokens per chunk make its probe
+    # ~30x slower than the 7-token ones (attention over 8x longer sequences): add `bin` to include it.
+    probe_tokenizers: list[str] = field(default_factory=lambda: ["fast", "vqvae", "salt"])
     # The policy (stage `policy`).
     policy: DemoPolicyConfig = field(default_factory=DemoPolicyConfig)
     # Held-out fraction and seed of the by-episode split (the tokenizer CLI's 90/10, seed 42).
@@ -173,6 +176,9 @@ class DemoConfig:
     split_seed: int = 42
 
     def __post_init__(self) -> None:
+        for name in self.probe_tokenizers:
+            if name not in TOKENIZERS:
+                raise ValueError(f"Unknown tokenizer {name!r} in probe_tokenizers; valid: {list(TOKENIZERS)}")
         for name in self.stages:
             if name not in STAGES:
                 close = difflib.get_close_matches(name, list(STAGES), n=1)
@@ -357,6 +363,13 @@ COMPARE_COLUMNS = (
 )
 
 
+# The probe's fields of a comparison row (None for a tokenizer the probe skipped).
+PROBE_FIELDS = (
+    "probe_macro_f1", "probe_macro_f1_se", "probe_accuracy", "probe_accuracy_se", "probe_mi_bits",
+    "probe_mi_bits_se", "probe_label_entropy_bits",
+)  # fmt: skip
+
+
 def format_comparison(rows: list[dict[str, Any]]) -> str:
     """The comparison as a Markdown table (one row per tokenizer)."""
     lines = [
@@ -364,7 +377,8 @@ def format_comparison(rows: list[dict[str, Any]]) -> str:
         "|" + "|".join("---" for _ in COMPARE_COLUMNS) + "|",
     ]
     for row in rows:
-        lines.append("| " + " | ".join(fmt.format(row[key]) for key, _, fmt in COMPARE_COLUMNS) + " |")
+        cells = ("-" if row[key] is None else fmt.format(row[key]) for key, _, fmt in COMPARE_COLUMNS)
+        lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
@@ -385,24 +399,29 @@ def stage_compare(cfg: DemoConfig) -> Path:
     rows = []
     for name, metrics_path in zip(TOKENIZERS, metrics_files, strict=True):
         metrics = json.loads(metrics_path.read_text())
-        tokenizer = ActionTokenizer.from_pretrained(str(tokenizer_run_dir(cfg, name) / TOKENIZER_DIR))
-        result = probe_tokenizer(tokenizer, episodes, labels, classes, cfg.probe)
-        rows.append(
-            {
-                "tokenizer": name,
-                "tokens_per_chunk": metrics["heldout"]["tokens_per_chunk"],  # held-out mean
-                "tokens_per_chunk_fit": metrics["tokens_per_chunk"],  # the tokenizer's own (train) rate
-                "bits_per_timestep": metrics["bits_per_timestep"],
-                "heldout_l1": metrics["heldout"]["l1"],
-                "probe_macro_f1": result.macro_f1,
-                "probe_macro_f1_se": result.macro_f1_se,
-                "probe_accuracy": result.accuracy,
-                "probe_accuracy_se": result.accuracy_se,
-                "probe_mi_bits": result.mutual_information_bits,
-                "probe_mi_bits_se": result.mutual_information_bits_se,
-                "probe_label_entropy_bits": result.label_entropy_bits,
-            }
-        )
+        row = {
+            "tokenizer": name,
+            "tokens_per_chunk": metrics["heldout"]["tokens_per_chunk"],  # held-out mean
+            "tokens_per_chunk_fit": metrics["tokens_per_chunk"],  # the tokenizer's own (train) rate
+            "bits_per_timestep": metrics["bits_per_timestep"],
+            "heldout_l1": metrics["heldout"]["l1"],
+            **dict.fromkeys(PROBE_FIELDS),
+        }
+        if name in cfg.probe_tokenizers:
+            tokenizer = ActionTokenizer.from_pretrained(str(tokenizer_run_dir(cfg, name) / TOKENIZER_DIR))
+            result = probe_tokenizer(tokenizer, episodes, labels, classes, cfg.probe)
+            row.update(
+                {
+                    "probe_macro_f1": result.macro_f1,
+                    "probe_macro_f1_se": result.macro_f1_se,
+                    "probe_accuracy": result.accuracy,
+                    "probe_accuracy_se": result.accuracy_se,
+                    "probe_mi_bits": result.mutual_information_bits,
+                    "probe_mi_bits_se": result.mutual_information_bits_se,
+                    "probe_label_entropy_bits": result.label_entropy_bits,
+                }
+            )
+        rows.append(row)
     table = format_comparison(rows)
     payload = {
         "dataset": str(root),

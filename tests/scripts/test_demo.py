@@ -17,7 +17,7 @@ TINY = ["--dataset.num_episodes=40", "--dataset.image_size=32", "--dataset.min_e
         "--lm.steps=20", "--lm.batch_size=8", "--lm.warmup_steps=5",
         "--tokenizers.steps=5", "--tokenizers.batch_size=8", "--tokenizers.codebook_size=16",
         "--tokenizers.encoder_hidden=[32]", "--tokenizers.fast_vocab_size=128",
-        "--probe.num_folds=2", "--probe.max_epochs=3",
+        "--probe.num_folds=2", "--probe.max_epochs=3", "--probe_tokenizers=[bin,fast,vqvae,salt]",
         "--policy.steps=4", "--policy.batch_size=4", "--policy.eval_max_frames=16"]  # fmt: skip
 
 
@@ -130,3 +130,18 @@ def test_stages_name_their_missing_inputs(tmp_path):
         demo.run_stages(demo.DemoConfig(output_dir=tmp_path, stages=["tokenizers"]))
     with pytest.raises(FileNotFoundError, match="run stage `tokenizers` first"):
         demo.run_stages(demo.DemoConfig(output_dir=tmp_path, stages=["compare"]))
+
+
+def test_comparison_table_marks_tokenizers_the_probe_skipped():
+    rows = [
+        {"tokenizer": "bin", "tokens_per_chunk": 56.0, "bits_per_timestep": 56.0, "heldout_l1": 0.0017,
+         **dict.fromkeys(demo.PROBE_FIELDS)},
+        {"tokenizer": "salt", "tokens_per_chunk": 7.0, "bits_per_timestep": 7.0, "heldout_l1": 0.17,
+         "probe_macro_f1": 0.5, "probe_accuracy": 0.7, "probe_mi_bits": 2.0},
+    ]  # fmt: skip
+    lines = demo.format_comparison(rows).splitlines()
+    assert lines[2] == "| bin | 56.00 | 56.0 | 0.0017 | - | - | - |"
+    assert lines[3] == "| salt | 7.00 | 7.0 | 0.1700 | 0.500 | 0.700 | 2.000 |"
+    assert demo.DemoConfig().probe_tokenizers == ["fast", "vqvae", "salt"]
+    with pytest.raises(ValueError, match="Unknown tokenizer 'vq'"):
+        demo.DemoConfig(probe_tokenizers=["vq"])
