@@ -19,7 +19,9 @@ Stages, each skipped when its output already exists (an interrupted run resumes 
    instructions): every tokenizer, and the continuous reference;
 5. ``table.md`` (mean ± std over seeds), ``results.json``, ``lambda_sweep.png``.
 
-Runs ``jobs`` single-threaded processes at a time. On 2 shared CPU cores the default plan takes ~1 h.
+Runs ``jobs`` single-threaded processes at a time. Measured on 2 CPU cores (jobs=2, some contention): LM build
+5.5 min, each VQ-VAE run 2.5 min, each SALT run 4 min, each 7-token probe 3.5-4.5 min, the continuous probe 6 min,
+and the Bin probe far longer (56 tokens per chunk: attention over 8x longer sequences), over an hour.
 """
 
 import json
