@@ -35,8 +35,10 @@ Stages, in order (``STAGES``; each takes the config and returns its output path)
    (``--policy.*``).
 
 Each stage's wall time is logged and written to ``output_dir/timings.json`` (merged over reruns). The default
-config (500 episodes at 128 px, short schedules) is sized for minutes on two CPU cores; the LM pretraining
-and the four verb probes dominate (``--lm.steps``, ``--probe.max_epochs`` trade time for quality).
+config (500 episodes at 128 px, short schedules) took 191 s on two CPU cores with OMP_NUM_THREADS=1; the verb
+probes (of FAST, VQ-VAE and SALT; ``--probe_tokenizers`` adds Bin, whose 56-token chunks make it much slower)
+and the policy dominate (``--probe.max_epochs``, ``--policy.steps`` trade time for quality). It is a
+quickstart: at this scale SALT does not yet beat the VQ-VAE (``benchmarks/salt_vs_vqvae.py`` measures that).
 """
 
 import difflib
