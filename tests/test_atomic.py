@@ -1,8 +1,10 @@
-"""atomic_directory: a failed write leaves the old artifact untouched and no temp directory behind."""
+"""atomic_directory and atomic_write_json: a failed write leaves the old artifact untouched, no temp behind."""
+
+import json
 
 import pytest
 
-from lerobot_salt.atomic import atomic_directory
+from lerobot_salt.atomic import atomic_directory, atomic_write_json
 
 
 def test_atomic_directory_replaces_on_success_and_keeps_old_on_failure(tmp_path):
@@ -23,3 +25,13 @@ def test_atomic_directory_replaces_on_success_and_keeps_old_on_failure(tmp_path)
         "weights"
     ]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["artifact"]
+
+
+def test_atomic_write_json_replaces_whole_files_only(tmp_path):
+    path = tmp_path / "meta" / "info.json"
+    assert atomic_write_json(path, {"a": 1}, indent=1) == path
+    assert json.loads(path.read_text()) == {"a": 1} and path.read_text() == '{\n "a": 1\n}'
+    with pytest.raises(TypeError):
+        atomic_write_json(path, {"a": object()})  # not serializable: the old file stays
+    assert json.loads(path.read_text()) == {"a": 1}
+    assert sorted(p.name for p in path.parent.iterdir()) == ["info.json"]  # no temp file left

@@ -49,7 +49,6 @@ import logging
 import multiprocessing
 import os
 import shutil
-import tempfile
 import time
 from collections import Counter
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
@@ -62,6 +61,7 @@ from PIL import Image
 from tqdm import tqdm
 
 # The RLDS reader; crc32c and masked_crc32c are re-exported (this module's API before the split).
+from lerobot_salt.atomic import atomic_write_json
 from lerobot_salt.data.rlds import RLDSLayout, TFRecord, iter_tfrecord, load_rlds_layout, parse_example
 from lerobot_salt.data.rlds import crc32c as crc32c
 from lerobot_salt.data.rlds import masked_crc32c as masked_crc32c
@@ -310,14 +310,6 @@ def _resolve_views(cameras: list[str] | None, layout: RLDSLayout) -> list[str]:
     return list(cameras)
 
 
-def _write_json_atomic(path: Path, payload: dict) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    with os.fdopen(fd, "w") as f:
-        json.dump(payload, f, indent=1)
-    os.replace(tmp, path)
-
-
 def _attach_episode_metadata(root: Path, rows: list[dict]) -> None:
     """Add the ``bridge/*`` columns to ``meta/episodes`` (rows are in episode order)."""
     import pyarrow as pa
@@ -434,7 +426,7 @@ def _convert_shard(
         dict(skipped),
         dict(blank_views),
     )
-    _write_json_atomic(part_dir / _DONE_FILE, asdict(result))
+    atomic_write_json(part_dir / _DONE_FILE, asdict(result), indent=1)
     return result
 
 
@@ -518,7 +510,7 @@ def convert_rlds(cfg: BridgeConvertConfig) -> ConversionSummary:
                 f"{parts} holds shards converted with other options ({previous}, now {options}): rerun with the "
                 "same options to resume, or delete that folder to start over"
             )
-    _write_json_atomic(parts / _OPTIONS_FILE, options)
+    atomic_write_json(parts / _OPTIONS_FILE, options, indent=1)
 
     results: dict[int, ShardResult] = {}
     todo = []
@@ -557,7 +549,7 @@ def convert_rlds(cfg: BridgeConvertConfig) -> ConversionSummary:
         blank_instructions=sum(r.blank_instructions for r in ordered), skipped=_sum(ordered, "skipped"),
         blank_views=_sum(ordered, "blank_views"), seconds=time.perf_counter() - start,
     )  # fmt: skip
-    _write_json_atomic(staging / SUMMARY_FILE, asdict(summary))
+    atomic_write_json(staging / SUMMARY_FILE, asdict(summary), indent=1)
     os.rename(staging, output_dir)
     if not cfg.keep_parts:
         shutil.rmtree(parts)
@@ -625,12 +617,12 @@ def rename_features(root: str | os.PathLike, rename_map: dict[str, str]) -> None
     stats_path = root / "meta" / "stats.json"
     if stats_path.is_file():
         stats = json.loads(stats_path.read_text())
-        _write_json_atomic(stats_path, {rename_map.get(k, k): v for k, v in stats.items()})
+        atomic_write_json(stats_path, {rename_map.get(k, k): v for k, v in stats.items()}, indent=1)
     for old, new in rename_map.items():
         if (root / "videos" / old).is_dir():
             os.rename(root / "videos" / old, root / "videos" / new)
     info["features"] = {rename_map.get(k, k): v for k, v in info["features"].items()}
-    _write_json_atomic(root / "meta" / "info.json", info)
+    atomic_write_json(root / "meta" / "info.json", info, indent=1)
 
 
 def check_bridge_keys(root: str | os.PathLike) -> dict[str, list[str]]:

@@ -19,12 +19,13 @@ import json
 import logging
 import os
 import re
-import tempfile
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+
+from lerobot_salt.atomic import atomic_write_json
 
 logger = logging.getLogger(__name__)
 
@@ -64,13 +65,7 @@ class VerbLabels:
 
     def save(self, root: str | os.PathLike) -> Path:
         """Write ``<root>/meta/verb_labels.json`` atomically."""
-        path = Path(root) / LABELS_FILE
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=".verb_labels.", suffix=".json", dir=path.parent)
-        with os.fdopen(fd, "w") as f:
-            json.dump(self.to_json(), f, indent=1)
-        os.replace(tmp, path)
-        return path
+        return atomic_write_json(Path(root) / LABELS_FILE, self.to_json(), indent=1)
 
     @classmethod
     def load(cls, root: str | os.PathLike) -> VerbLabels:

@@ -15,9 +15,7 @@ Needs ``<root>/meta/verb_labels.json`` (``lerobot-salt-label-verbs``; synthetic 
 
 import json
 import logging
-import os
 import random
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -25,6 +23,7 @@ import draccus
 import torch
 from lerobot.utils.utils import init_logging
 
+from lerobot_salt.atomic import atomic_write_json
 from lerobot_salt.data.verbs import VerbLabels, episode_instructions
 from lerobot_salt.lm.prefix_check import oracle_prefix_drop
 from lerobot_salt.lm.soft_prefix import DEFAULT_PROMPT, load_frozen_lm
@@ -80,12 +79,7 @@ def check_lm(cfg: CheckLMConfig) -> dict:
     result["lm"] = cfg.lm
     logging.info("%s", json.dumps(result, indent=1))
     if cfg.output is not None:
-        out = Path(cfg.output)
-        out.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.", dir=out.parent)
-        with os.fdopen(fd, "w") as f:
-            json.dump(result, f, indent=2)
-        os.replace(tmp, out)
+        atomic_write_json(cfg.output, result)
     return result
 
 

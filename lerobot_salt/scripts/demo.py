@@ -49,7 +49,6 @@ import os
 import shutil
 import subprocess
 import sys
-import tempfile
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
@@ -60,6 +59,7 @@ from lerobot.configs import parser
 from lerobot.utils.utils import init_logging
 
 from lerobot_salt.analysis.probes import ProbeConfig, load_labeled_episodes, probe_tokenizer
+from lerobot_salt.atomic import atomic_write_json, atomic_write_text
 from lerobot_salt.data.synthetic import (
     SYNTHETIC_FILE,
     SyntheticConfig,
@@ -225,26 +225,6 @@ def stage_dataset_summary(cfg: DemoConfig) -> Path:
         return out
     logger.info("Dataset summary\n%s", format_summary(write_summary(dataset_dir(cfg), out)))
     return out
-
-
-def _write_json(path: Path, payload: Any) -> Path:
-    """Write ``payload`` as JSON atomically (temp file + rename)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    with os.fdopen(fd, "w") as f:
-        json.dump(payload, f, indent=2)
-    os.replace(tmp, path)
-    return path
-
-
-def _write_text(path: Path, text: str) -> Path:
-    """Write ``text`` atomically (temp file + rename)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    with os.fdopen(fd, "w") as f:
-        f.write(text)
-    os.replace(tmp, path)
-    return path
 
 
 def _need(path: Path, stage: str) -> Path:
@@ -430,8 +410,8 @@ def stage_compare(cfg: DemoConfig) -> Path:
         "probe": {"episodes": len(episodes), "classes": classes, "config": asdict(cfg.probe)},
         "tokenizers": rows,
     }
-    _write_text(out / "compare.md", table + "\n")
-    _write_json(path, payload)
+    atomic_write_text(out / "compare.md", table + "\n")
+    atomic_write_json(path, payload)
     logger.info(
         "Tokenizer comparison (held-out L1 in normalized units; probe over all labelled episodes)\n%s", table
     )
@@ -549,7 +529,7 @@ def stage_policy(cfg: DemoConfig) -> Path:
         "tokenizer": str(tokenizer_run_dir(cfg, "salt") / TOKENIZER_DIR),
         **scores,
     }
-    _write_json(report_path, report)
+    atomic_write_json(report_path, report)
     logger.info(
         "policy on %d held-out frames (%d episodes): token accuracy %.3f, action L1 %.4f vs predict-the-mean %.4f",
         scores["frames"], len(heldout), scores["token_accuracy"], scores["action_l1"], scores["baseline_l1"],
@@ -592,7 +572,7 @@ def run_stages(cfg: DemoConfig) -> dict[str, Path]:
         timings[name] = round(seconds, 2)
         timings = {k: timings[k] for k in STAGES if k in timings}
         timings["total"] = round(math.fsum(timings.values()), 2)
-        _write_json(timings_path, timings)
+        atomic_write_json(timings_path, timings)
     if selected:
         timings = json.loads(timings_path.read_text())
         logger.info("Stage timings (s)\n%s", "\n".join(f"  {k:<16} {v:8.1f}" for k, v in timings.items()))

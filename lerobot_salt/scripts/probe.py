@@ -19,10 +19,7 @@ Needs ``<root>/meta/verb_labels.json`` (``lerobot-salt-label-verbs``; synthetic 
 The tokenizer may be a local directory or a Hub repo id. ~1 min per probe for 1,000 episodes on one CPU core.
 """
 
-import json
 import logging
-import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -33,6 +30,7 @@ from lerobot.utils.utils import init_logging
 
 from lerobot_salt.analysis.plots import plot_confusion
 from lerobot_salt.analysis.probes import ProbeConfig, load_labeled_episodes, probe_continuous, probe_tokenizer
+from lerobot_salt.atomic import atomic_write_json
 from lerobot_salt.tokenizers import ActionTokenizer, compute_action_stats
 
 MODES = ("tokens", "continuous")
@@ -82,12 +80,7 @@ class ProbeCLIConfig:
 
 def write_probe_outputs(result, output_dir: Path, extra: dict | None = None) -> Path:
     """Write ``probe.json`` (atomically) and ``confusion.png`` into ``output_dir``; returns the JSON path."""
-    output_dir.mkdir(parents=True, exist_ok=True)
-    payload = {**(extra or {}), **result.to_dict()}
-    fd, tmp = tempfile.mkstemp(prefix=".probe.", suffix=".json", dir=output_dir)
-    with os.fdopen(fd, "w") as f:
-        json.dump(payload, f, indent=2)
-    os.replace(tmp, output_dir / "probe.json")
+    atomic_write_json(output_dir / "probe.json", {**(extra or {}), **result.to_dict()})
     plot_confusion(result, output_dir / "confusion.png")
     return output_dir / "probe.json"
 
