@@ -345,11 +345,12 @@ COMPARE_COLUMNS = (
 )
 
 
-# The probe's fields of a comparison row (None for a tokenizer the probe skipped).
-PROBE_FIELDS = (
-    "probe_macro_f1", "probe_macro_f1_se", "probe_accuracy", "probe_accuracy_se", "probe_mi_bits",
-    "probe_mi_bits_se", "probe_label_entropy_bits",
-)  # fmt: skip
+# The probe's fields of a comparison row -> the ProbeResult attribute each holds (None when not probed).
+PROBE_FIELDS = {
+    "probe_macro_f1": "macro_f1", "probe_macro_f1_se": "macro_f1_se", "probe_accuracy": "accuracy",
+    "probe_accuracy_se": "accuracy_se", "probe_mi_bits": "mutual_information_bits",
+    "probe_mi_bits_se": "mutual_information_bits_se", "probe_label_entropy_bits": "label_entropy_bits",
+}  # fmt: skip
 
 
 def format_comparison(rows: list[dict[str, Any]]) -> str:
@@ -392,17 +393,7 @@ def stage_compare(cfg: DemoConfig) -> Path:
         if name in cfg.probe_tokenizers:
             tokenizer = ActionTokenizer.from_pretrained(str(tokenizer_run_dir(cfg, name) / TOKENIZER_DIR))
             result = probe_tokenizer(tokenizer, episodes, labels, classes, cfg.probe)
-            row.update(
-                {
-                    "probe_macro_f1": result.macro_f1,
-                    "probe_macro_f1_se": result.macro_f1_se,
-                    "probe_accuracy": result.accuracy,
-                    "probe_accuracy_se": result.accuracy_se,
-                    "probe_mi_bits": result.mutual_information_bits,
-                    "probe_mi_bits_se": result.mutual_information_bits_se,
-                    "probe_label_entropy_bits": result.label_entropy_bits,
-                }
-            )
+            row.update({key: getattr(result, attr) for key, attr in PROBE_FIELDS.items()})
         rows.append(row)
     table = format_comparison(rows)
     payload = {
