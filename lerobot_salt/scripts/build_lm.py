@@ -29,6 +29,7 @@ from lerobot_salt.data.verbs import LABELS_FILE, VerbLabels, episode_instruction
 from lerobot_salt.lm.builder import LMPretrainConfig, build_instruction_lm
 from lerobot_salt.lm.prefix_check import oracle_prefix_drop
 from lerobot_salt.lm.soft_prefix import load_frozen_lm
+from lerobot_salt.tokenizers.chunking import check_dataset_dir
 
 CHECK_FILE = "oracle_check.json"
 
@@ -56,6 +57,7 @@ class BuildLMConfig:
 @parser.wrap()
 def build_lm(cfg: BuildLMConfig) -> dict:
     """Build the LM, then (optionally) measure its oracle-prefix drop; returns the check's result."""
+    check_dataset_dir(cfg.root)
     instructions = episode_instructions(cfg.root)
     texts = [instructions[i] for i in sorted(instructions)]
     logging.info(

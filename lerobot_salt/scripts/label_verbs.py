@@ -26,6 +26,7 @@ from lerobot_salt.data.verbs import (
     label_episodes,
     plot_verb_distribution,
 )
+from lerobot_salt.tokenizers.chunking import check_dataset_dir
 
 
 @dataclass
@@ -57,6 +58,7 @@ def label_verbs(cfg: LabelVerbsConfig) -> None:
     """Extract, filter, split, save and plot the verb labels of ``cfg.root``."""
     if cfg.root is None:
         raise ValueError("--root is required (a LeRobotDataset v3.0 folder)")
+    check_dataset_dir(cfg.root)
     instructions = episode_instructions(cfg.root)
     extractor = VerbExtractor.load(cfg.spacy_model)
     labels, counts = label_episodes(

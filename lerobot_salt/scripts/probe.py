@@ -32,6 +32,7 @@ from lerobot_salt.analysis.plots import plot_confusion
 from lerobot_salt.analysis.probes import ProbeConfig, load_labeled_episodes, probe_continuous, probe_tokenizer
 from lerobot_salt.atomic import atomic_write_json
 from lerobot_salt.tokenizers import ActionTokenizer, compute_action_stats
+from lerobot_salt.tokenizers.chunking import check_dataset_dir
 
 MODES = ("tokens", "continuous")
 
@@ -90,6 +91,7 @@ def probe(cfg: ProbeCLIConfig) -> dict:
     """Load, probe, write; returns the result as a dict."""
     torch.set_num_threads(cfg.num_threads)
     d = cfg.dataset
+    check_dataset_dir(d.root)
     episodes, labels, classes = load_labeled_episodes(
         d.repo_id,
         d.root,

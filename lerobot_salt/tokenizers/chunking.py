@@ -23,14 +23,14 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from lerobot_salt.tokenizers.normalization import ActionStats, normalize_actions
+from lerobot_salt.tokenizers.normalization import ActionStats, check_raw_actions, normalize_actions
 
 # Columns read from the dataset's parquet files besides the action column.
 INDEX_COLUMNS = ("episode_index", "frame_index", "task_index")
@@ -172,7 +172,8 @@ def collate_episodes(episodes: Sequence[Episode], stats: ActionStats, chunk_size
         chunk_size: chunk length T.
 
     Raises:
-        ValueError: on an empty list or an action dimension that differs from ``stats``.
+        ValueError: on an empty list, an action dimension that differs from ``stats``, or a NaN/inf action or
+            a gripper outside the stats' declared range (naming the episode and frame).
     """
     if not episodes:
         raise ValueError("collate_episodes needs at least one episode")
@@ -183,6 +184,10 @@ def collate_episodes(episodes: Sequence[Episode], stats: ActionStats, chunk_size
                 f"episode {ep.index}: actions of shape {tuple(ep.actions.shape)} do not match the "
                 f"tokenizer's action_dim={stats.action_dim}"
             )
+        # Checked per episode so that a NaN/inf or an off-convention gripper names its episode and frame.
+        check_raw_actions(
+            ep.actions, stats, locate=lambda idx, e=ep.index: f"episode {e}, frame {idx[0]}", name="action"
+        )
         c, m = chunk_episode(ep.actions, chunk_size)
         chunks.append(c)
         masks.append(m)
@@ -197,6 +202,21 @@ def collate_episodes(episodes: Sequence[Episode], stats: ActionStats, chunk_size
         tasks=[ep.task for ep in episodes],
         episode_index=[ep.index for ep in episodes],
     )
+
+
+def locate_in_episodes(episodes: Sequence[Episode]) -> Callable[[tuple[int, ...]], str]:
+    """For errors on ``np.concatenate([ep.actions for ep in episodes])``: row ``i`` -> "episode E, frame F".
+
+    Pass it as ``locate`` to :func:`~lerobot_salt.tokenizers.normalization.compute_action_stats`.
+    """
+    ends = np.cumsum([ep.length for ep in episodes])  # (E,) exclusive end row of each episode
+
+    def locate(idx: tuple[int, ...]) -> str:
+        k = int(np.searchsorted(ends, idx[0], side="right"))
+        start = int(ends[k - 1]) if k else 0
+        return f"episode {episodes[k].index}, frame {idx[0] - start}"
+
+    return locate
 
 
 # ---------------------------------------------------------------------------------------------- reading
@@ -291,8 +311,28 @@ def load_episodes(
     return out
 
 
+def check_dataset_dir(root: str | Path | None) -> None:
+    """The check every lerobot-salt CLI runs on a dataset folder it is given (``--dataset.root``, ``--root``).
+
+    A named folder that does not exist is a typo, not a download request: LeRobot would create it empty and
+    go to the Hub for ``repo_id``. ``None`` (LeRobot's cache, or the Hub) passes.
+
+    Raises:
+        FileNotFoundError: ``no such dataset directory: <root>``, or ``<root> is not a directory``.
+    """
+    if root is None or Path(root).is_dir():
+        return
+    if Path(root).exists():
+        raise FileNotFoundError(f"{root} is not a directory (a dataset folder holds meta/info.json)")
+    raise FileNotFoundError(
+        f"no such dataset directory: {root} (pass the folder holding meta/info.json; "
+        "leave the root unset to download a Hub dataset by repo_id)"
+    )
+
+
 def _local_root(repo_id: str, root: str | Path | None) -> Path:
     """The directory holding the dataset, fetching it through LeRobot when it is not there yet."""
+    check_dataset_dir(root)
     if root is not None and (Path(root) / "meta" / "info.json").is_file():
         return Path(root)
     if root is not None and Path(root).is_dir() and any(Path(root).iterdir()):
