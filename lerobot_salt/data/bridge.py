@@ -344,7 +344,32 @@ def _record_episode(
         if cfg.skip_corrupt_records:
             raise _SkippedRecordError("malformed tf.train.Example") from err
         raise ValueError(f"{where}: {err}") from err
-    return decode_episode(example, layout, views, where), where
+    episode = decode_episode(example, layout, views, where)
+    problem = _nonfinite(episode)
+    if problem is not None:
+        if cfg.skip_corrupt_records:
+            raise _SkippedRecordError("non-finite action or state")
+        raise ValueError(f"{where}: {problem}; pass --skip_corrupt_records=true to skip and count it")
+    return episode, where
+
+
+def _nonfinite(episode: BridgeEpisode) -> str | None:
+    """The first NaN/inf of the record's actions and states (every step, as released), or None."""
+    for name, values in (("steps/action", episode.actions), ("steps/observation/state", episode.states)):
+        bad = ~np.isfinite(values).all(axis=1)
+        if bad.any():
+            step = int(np.argmax(bad))
+            return f"non-finite {name} at step {step}: {values[step].tolist()}"
+    return None
+
+
+def check_finite_stats(path: Path) -> None:
+    """Raise when a ``meta/stats.json`` holds a NaN or an infinity (a dataset's stats must never do)."""
+    stats = json.loads(Path(path).read_text())
+    for key, entry in stats.items():
+        for stat, values in entry.items():
+            if not np.isfinite(np.asarray(values, dtype=np.float64)).all():
+                raise ValueError(f"{path}: non-finite statistic {key}/{stat}: {values}")
 
 
 def convert_shard(
@@ -420,6 +445,7 @@ def _convert_shard(
         skipped["records missing from a truncated shard"] += missing
     if dataset is not None:
         dataset.finalize()
+        check_finite_stats(part_dir / "meta" / "stats.json")
         _attach_episode_metadata(part_dir, rows)
     result.instructions, result.skipped, result.blank_views = (
         dict(instructions),
@@ -549,6 +575,7 @@ def convert_rlds(cfg: BridgeConvertConfig) -> ConversionSummary:
         blank_instructions=sum(r.blank_instructions for r in ordered), skipped=_sum(ordered, "skipped"),
         blank_views=_sum(ordered, "blank_views"), seconds=time.perf_counter() - start,
     )  # fmt: skip
+    check_finite_stats(staging / "meta" / "stats.json")
     atomic_write_json(staging / SUMMARY_FILE, asdict(summary), indent=1)
     os.rename(staging, output_dir)
     if not cfg.keep_parts:

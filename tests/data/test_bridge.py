@@ -128,6 +128,15 @@ def edited(data: bytes, **changes) -> bytes:
     return example.SerializeToString()
 
 
+def with_floats(data: bytes, key: str, values: np.ndarray) -> bytes:
+    """Re-encode a record with the float feature ``key`` replaced by ``values`` (flattened)."""
+    example = Example.FromString(data)
+    feat = example.features.feature[key]
+    feat.Clear()
+    feat.float_list.value.extend(np.asarray(values, dtype=np.float32).ravel().tolist())
+    return example.SerializeToString()
+
+
 def bitwise_crc32c(data: bytes) -> int:
     crc = 0xFFFFFFFF
     for byte in data:
@@ -344,6 +353,44 @@ def test_truncated_shard_names_file_and_index(tmp_path):
     write_shard(shard, records[:2])
     with pytest.raises(ValueError, match=r"truncated shard: 2 records, dataset_info.json declares 3"):
         convert_rlds(cfg)
+
+
+def test_nonfinite_actions_and_states_are_rejected_or_skipped(tmp_path):
+    records = sample_records()[:3]
+    action = ref_decode(records[1])["steps/action"].reshape(-1, 7)
+    action[3, 2] = np.nan
+    state = ref_decode(records[2])["steps/observation/state"].reshape(-1, 7)
+    state[0, 5] = -np.inf  # step 0: dropped by bridge_orig, still a corrupt record
+    records[1] = with_floats(records[1], "steps/action", action)
+    records[2] = with_floats(records[2], "steps/observation/state", state)
+    raw = make_raw_dir(tmp_path / "raw", [records])
+    cfg = BridgeConvertConfig(raw_dir=raw, output_dir=tmp_path / "out", cameras=[])
+    shard = next(raw.glob("*.tfrecord-*")).name
+    with pytest.raises(
+        ValueError,
+        match=rf"{shard} record 1 .*non-finite steps/action at step 3: .*nan.*--skip_corrupt_records",
+    ):
+        convert_rlds(cfg)
+    cfg.action_mode = "raw"
+    cfg.skip_corrupt_records = True
+    shutil.rmtree(tmp_path / "out.parts")
+    summary = convert_rlds(cfg)
+    assert (summary.episodes, summary.skipped) == (1, {"non-finite action or state": 2})
+    stats = json.loads((tmp_path / "out" / "meta" / "stats.json").read_text())
+    expected = ref_decode(records[0])["steps/action"].reshape(-1, 7)
+    np.testing.assert_allclose(stats["action"]["mean"], expected.mean(axis=0), rtol=1e-6, atol=1e-9)
+    np.testing.assert_allclose(stats["action"]["max"], expected.max(axis=0), rtol=1e-6)
+    bridge.check_finite_stats(tmp_path / "out" / "meta" / "stats.json")
+
+
+def test_nonfinite_stats_are_refused_on_write(tmp_path):
+    path = tmp_path / "stats.json"
+    path.write_text(json.dumps({"action": {"mean": [0.0, 1.0], "q01": [0.0, float("inf")]}}))
+    with pytest.raises(ValueError, match=r"non-finite statistic action/q01"):
+        bridge.check_finite_stats(path)
+    path.write_text(json.dumps({"action": {"mean": [0.0, float("nan")]}}))
+    with pytest.raises(ValueError, match=r"non-finite statistic action/mean"):
+        bridge.check_finite_stats(path)
 
 
 def test_missing_feature_is_named(tmp_path):
