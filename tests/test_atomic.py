@@ -1,30 +1,145 @@
-"""atomic_directory and atomic_write_json: a failed write leaves the old artifact untouched, no temp behind."""
+"""atomic_directory and atomic_write_json: a failed write leaves the old artifact untouched, no temp behind; a
+save never deletes or overwrites a file that is not from a previous save; modes follow the umask."""
 
 import json
+import os
+import stat
 
 import pytest
 
 from lerobot_salt.atomic import atomic_directory, atomic_write_json
 
+OWNED = ("config.json", "weights", "card.md", "shard-*.bin")
+
+
+def toy(target, **kw):
+    return atomic_directory(target, owned=OWNED, marker="config.json", kind="toy artifact", **kw)
+
+
+def save(target, weights="v1", extra=()):
+    """An artifact of the toy kind: config.json (the marker), weights, and any ``extra`` owned names."""
+    with toy(target) as tmp:
+        (tmp / "config.json").write_text(json.dumps({"kind": "toy"}))
+        (tmp / "weights").write_text(weights)
+        for name in extra:
+            (tmp / name).write_text(name)
+    return target
+
+
+def mode(path):
+    return stat.S_IMODE(os.stat(path).st_mode)
+
 
 def test_atomic_directory_replaces_on_success_and_keeps_old_on_failure(tmp_path):
     target = tmp_path / "artifact"
-    with atomic_directory(target) as tmp:
-        (tmp / "weights").write_text("v1")
+    save(target, "v1")
     assert (target / "weights").read_text() == "v1"
 
-    with pytest.raises(RuntimeError, match="disk full"), atomic_directory(target) as tmp:
+    with pytest.raises(RuntimeError, match="disk full"), toy(target) as tmp:
         (tmp / "weights").write_text("half")
         raise RuntimeError("disk full")
     assert (target / "weights").read_text() == "v1"  # the old artifact, intact
     assert sorted(p.name for p in tmp_path.iterdir()) == ["artifact"]  # no partial/old dirs left
+    assert sorted(p.name for p in target.iterdir()) == ["config.json", "weights"]
 
-    with atomic_directory(target) as tmp:
-        (tmp / "weights").write_text("v2")
-    assert (target / "weights").read_text() == "v2" and sorted(p.name for p in target.iterdir()) == [
-        "weights"
-    ]
+    save(target, "v2")
+    assert (target / "weights").read_text() == "v2"
+    assert sorted(p.name for p in target.iterdir()) == ["config.json", "weights"]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["artifact"]
+
+
+def test_a_previous_artifacts_files_are_replaced_or_removed_and_foreign_files_kept(tmp_path):
+    target = save(tmp_path / "artifact", "v1", extra=["card.md", "shard-0.bin"])
+    (target / "notes.txt").write_text("mine")  # a user's file beside the artifact
+    (target / "data").mkdir()
+    (target / "data" / "x.parquet").write_text("rows")
+    save(target, "v2")  # no card, no shard this time: the stale ones are ours and go
+    assert sorted(p.name for p in target.iterdir()) == ["config.json", "data", "notes.txt", "weights"]
+    assert (target / "weights").read_text() == "v2" and (target / "notes.txt").read_text() == "mine"
+    assert (target / "data" / "x.parquet").read_text() == "rows"
+
+
+def test_a_folder_that_holds_no_artifact_keeps_all_its_files(tmp_path):
+    dataset = tmp_path / "dataset"  # e.g. a dataset folder, or the user's working directory
+    (dataset / "meta").mkdir(parents=True)
+    (dataset / "meta" / "info.json").write_text("{}")
+    (dataset / "train.py").write_text("print(1)")
+    save(dataset, "v1")
+    assert sorted(p.name for p in dataset.iterdir()) == ["config.json", "meta", "train.py", "weights"]
+    assert (dataset / "meta" / "info.json").read_text() == "{}"
+    assert (dataset / "train.py").read_text() == "print(1)"
+
+
+def test_a_foreign_file_with_an_owned_name_is_refused_before_the_body_runs(tmp_path):
+    folder = tmp_path / "project"
+    folder.mkdir()
+    (folder / "weights").write_text("the user's")
+    ran = []
+    with (
+        pytest.raises(FileExistsError, match=r"project has \['weights'\].*not from a saved toy artifact"),
+        toy(folder),
+    ):
+        ran.append(True)
+    assert not ran and (folder / "weights").read_text() == "the user's"
+    assert sorted(p.name for p in folder.iterdir()) == ["weights"]
+    # A marker that is_ours rejects (here: the wrong content) does not make the files ours either.
+    (folder / "config.json").write_text('{"kind": "other"}')
+    kind_is_toy = lambda d: json.loads((d / "config.json").read_text()).get("kind") == "toy"  # noqa: E731
+    with pytest.raises(FileExistsError, match="config.json"), toy(folder, is_ours=kind_is_toy):
+        pass
+    assert (folder / "config.json").read_text() == '{"kind": "other"}'
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(FileExistsError, match="is a file, not a directory"):
+        save(tmp_path / "file")
+
+
+def test_save_into_the_working_directory(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "script.py").write_text("keep me")
+    save(".", "v1")
+    save(".", "v2")
+    assert os.getcwd() == str(tmp_path)  # the working directory was never moved away
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["config.json", "script.py", "weights"]
+    assert (tmp_path / "weights").read_text() == "v2" and (tmp_path / "script.py").read_text() == "keep me"
+
+
+def test_only_owned_files_may_be_written(tmp_path):
+    with pytest.raises(ValueError, match=r"wrote \['other'\]"), toy(tmp_path / "a") as tmp:
+        (tmp / "config.json").write_text("{}")
+        (tmp / "other").write_text("?")
+    with pytest.raises(ValueError, match="did not write its marker"), toy(tmp_path / "a") as tmp:
+        (tmp / "weights").write_text("?")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_crash_between_the_renames_never_leaves_a_loadable_mix(tmp_path, monkeypatch):
+    target = save(tmp_path / "artifact", "v1")
+    (target / "foreign.txt").write_text("keep")  # an existing, shared folder: files are moved in one by one
+    real_replace = os.replace
+
+    def crash_on_marker(src, dst):
+        if str(dst).endswith("config.json"):
+            raise OSError("killed")
+        real_replace(src, dst)
+
+    monkeypatch.setattr(os, "replace", crash_on_marker)
+    with pytest.raises(OSError, match="killed"):
+        save(target, "v2")
+    # The new weights are in, the old marker is gone and the new one never landed: nothing claims to be whole.
+    assert sorted(p.name for p in target.iterdir()) == ["foreign.txt", "weights"]
+
+
+@pytest.mark.parametrize("umask", [0o022, 0o027])
+def test_modes_follow_the_umask(tmp_path, umask):
+    old = os.umask(umask)
+    try:
+        target = save(tmp_path / "artifact")
+        path = atomic_write_json(tmp_path / "meta" / "info.json", {"a": 1})
+    finally:
+        os.umask(old)
+    assert mode(target) == 0o777 & ~umask  # not tempfile.mkdtemp's 0700
+    assert mode(target / "config.json") == mode(target / "weights") == 0o666 & ~umask
+    assert mode(path) == 0o666 & ~umask  # not tempfile.mkstemp's 0600
 
 
 def test_atomic_write_json_replaces_whole_files_only(tmp_path):

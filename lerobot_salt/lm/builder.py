@@ -54,8 +54,15 @@ from lerobot_salt.lm.soft_prefix import (
 
 # Qwen2's end-of-text token; also used as the pad token, as Qwen2.5 base models do.
 EOS_TOKEN = "<|endoftext|>"
-# Provenance written next to a built model.
+# Provenance written next to a built model; it marks the directory as a built LM of ours.
 BUILD_INFO_NAME = "lm_build.json"
+# Every file a built LM directory may hold (transformers' model + tokenizer files, ours): what a rebuild into
+# the same directory may replace. ``oracle_check.json`` is written after the build by ``lerobot-salt-build-lm``.
+BUILT_LM_FILES = (
+    "config.json", "generation_config.json", "model.safetensors", "model-*-of-*.safetensors",
+    "model.safetensors.index.json", "tokenizer.json", "tokenizer_config.json", "special_tokens_map.json",
+    "added_tokens.json", "chat_template.jinja", BUILD_INFO_NAME, "oracle_check.json",
+)  # fmt: skip
 
 
 def train_text_tokenizer(texts: Iterable[str], vocab_size: int = 512) -> PreTrainedTokenizerFast:
@@ -294,6 +301,15 @@ def pretrain_instruction_lm(
     return losses
 
 
+def _is_built_lm(directory: Path) -> bool:
+    """Whether ``directory`` holds an LM written by :func:`build_instruction_lm` (its ``lm_build.json``)."""
+    try:
+        info = json.loads((directory / BUILD_INFO_NAME).read_text())
+    except (OSError, UnicodeDecodeError, ValueError):
+        return False
+    return isinstance(info, dict) and {"config", "final_loss"} <= set(info)
+
+
 def build_instruction_lm(
     texts: Sequence[str], out_dir: str | Path, cfg: LMPretrainConfig | None = None
 ) -> Path:
@@ -301,7 +317,8 @@ def build_instruction_lm(
 
     Args:
         texts: instructions, one per episode (repeats weight the sampling like the dataset does).
-        out_dir: target directory; written through a sibling temp dir, then renamed into place.
+        out_dir: target directory (``lerobot_salt.atomic.atomic_directory``: only a previous build's files
+            are replaced; other files are kept).
         cfg: sizes and schedule.
 
     Returns:
@@ -338,7 +355,9 @@ def build_instruction_lm(
         "built LM: final pretraining loss %.3f nats/token in %.0f s", info["final_loss"], info["seconds"]
     )
     out = Path(out_dir)
-    with atomic_directory(out) as tmp:
+    with atomic_directory(
+        out, owned=BUILT_LM_FILES, marker=BUILD_INFO_NAME, is_ours=_is_built_lm, kind="built instruction LM"
+    ) as tmp:
         model.save_pretrained(tmp)
         tokenizer.save_pretrained(tmp)
         (tmp / BUILD_INFO_NAME).write_text(json.dumps(info, indent=2))

@@ -39,6 +39,17 @@ from lerobot_salt.tokenizers.normalization import ActionStats, normalize_actions
 
 CONFIG_NAME = "tokenizer_config.json"
 WEIGHTS_NAME = "model.safetensors"
+# Every file save_pretrained writes: what a later save may replace in that directory.
+ARTIFACT_FILES = (CONFIG_NAME, WEIGHTS_NAME, "README.md")
+
+
+def is_tokenizer_artifact(directory: Path) -> bool:
+    """Whether ``directory`` holds a saved action tokenizer: a JSON-object config of a registered ``type``."""
+    try:
+        raw = json.loads((directory / CONFIG_NAME).read_text())
+    except (OSError, UnicodeDecodeError, ValueError):
+        return False
+    return isinstance(raw, dict) and raw.get("type") in TokenizerConfig.get_known_choices()
 
 
 class TokenIds(NamedTuple):
@@ -223,9 +234,17 @@ class ActionTokenizer(nn.Module, abc.ABC):
         ModelCard(self.model_card()).save(directory / "README.md")
 
     def save_pretrained(self, save_directory: str | os.PathLike) -> Path:
-        """Write the artifact atomically: into a sibling temp dir, then renamed into place."""
+        """Write the artifact atomically (``lerobot_salt.atomic.atomic_directory``); ``"."`` works.
+
+        Only a previous tokenizer artifact's files (:data:`ARTIFACT_FILES`, beside a ``tokenizer_config.json``
+        of a registered type) are replaced; other files in the directory are kept, and a foreign file with one
+        of those names is refused with a ``FileExistsError``.
+        """
         target = Path(save_directory)
-        with atomic_directory(target) as tmp:
+        with atomic_directory(
+            target, owned=ARTIFACT_FILES, marker=CONFIG_NAME, is_ours=is_tokenizer_artifact,
+            kind="lerobot-salt action tokenizer",
+        ) as tmp:  # fmt: skip
             self._write(tmp)
         return target
 
