@@ -247,6 +247,15 @@ class ShardResult:
     instructions: dict[str, int] = field(default_factory=dict)  # instruction -> episodes written
     skipped: dict[str, int] = field(default_factory=dict)  # reason -> records
     blank_views: dict[str, int] = field(default_factory=dict)  # view -> episodes whose frames are all black
+    # The source shard as it was when its conversion started: a rerun reuses the part only while both agree.
+    source_size: int = -1
+    source_mtime_ns: int = -1
+
+
+def _fingerprint(shard: Path) -> tuple[int, int]:
+    """(size, mtime in ns) of a source shard: what keys its finished part (as make and rsync do)."""
+    st = os.stat(shard)
+    return st.st_size, st.st_mtime_ns
 
 
 @dataclass
@@ -391,8 +400,9 @@ def _convert_shard(
     features = bridge_features(layout, views, cfg.use_videos)
     if part_dir.exists():  # an unfinished attempt of ours: start the shard again
         shutil.rmtree(part_dir)
+    size, mtime_ns = _fingerprint(shard)  # before reading: a change during the conversion is seen on resume
     result, instructions, skipped, blank_views = (
-        ShardResult(shard=shard.name),
+        ShardResult(shard=shard.name, source_size=size, source_mtime_ns=mtime_ns),
         Counter(),
         Counter(),
         Counter(),
@@ -543,9 +553,16 @@ def convert_rlds(cfg: BridgeConvertConfig) -> ConversionSummary:
     for i, (path, declared) in enumerate(shards):
         done = parts / f"{cfg.split}-{i:05d}" / _DONE_FILE
         if done.is_file():
-            results[i] = ShardResult(**json.loads(done.read_text()))
-        else:
-            todo.append((i, path, declared))
+            previous = ShardResult(**json.loads(done.read_text()))
+            then, now = (previous.source_size, previous.source_mtime_ns), _fingerprint(path)
+            if then == now:
+                results[i] = previous
+                continue
+            logger.warning(
+                "%s changed since its part was converted (size, mtime_ns %s -> %s): converting it again",
+                path, then, now,
+            )  # fmt: skip
+        todo.append((i, path, declared))
     if results:
         logger.info("resuming: %d of %d shards already converted in %s", len(results), len(shards), parts)
     jobs = {i: (cfg, layout, path, declared, parts / f"{cfg.split}-{i:05d}") for i, path, declared in todo}

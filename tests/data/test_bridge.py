@@ -445,6 +445,50 @@ def test_resume_keeps_finished_shards(tmp_path, monkeypatch, caplog):
     )
 
 
+def test_resume_converts_a_finished_shard_again_when_its_file_changed(tmp_path, monkeypatch, caplog):
+    records = sample_records()[:6]
+
+    def sources(root: Path) -> list[int]:
+        """Which of ``records`` each output episode was converted from (by its states)."""
+        states = [ref_decode(r)["steps/observation/state"].reshape(-1, 7)[1:-1] for r in records]
+        return [
+            next(k for k, s in enumerate(states) if np.array_equal(s, f["state"]))
+            for _, f in sorted(frames_of(load(root)).items())
+        ]
+
+    raw = make_raw_dir(tmp_path / "raw", [records[:2], records[2:4]])
+    shard0, shard1 = sorted(raw.glob("*.tfrecord-*"))
+    shard1.write_bytes(shard1.read_bytes()[:100])
+    cfg = BridgeConvertConfig(raw_dir=raw, output_dir=tmp_path / "out", cameras=[], keep_parts=True)
+    with pytest.raises(ValueError, match="truncated shard"):
+        convert_rlds(cfg)
+    write_shard(shard1, records[2:4])
+    calls = []
+    real = bridge.convert_shard
+    monkeypatch.setattr(bridge, "convert_shard", lambda *a: calls.append(a[2].name) or real(*a))
+
+    # Same size (records swapped), a later mtime: the finished part of shard 0 is stale.
+    before = shard0.stat()
+    write_shard(shard0, [records[1], records[0]])
+    os.utime(shard0, ns=(before.st_atime_ns, before.st_mtime_ns + 10**9))
+    assert shard0.stat().st_size == before.st_size
+    with caplog.at_level(logging.WARNING, logger="lerobot_salt.data.bridge"):
+        convert_rlds(cfg)
+    assert calls == [shard0.name, shard1.name]
+    assert f"{shard0} changed since its part was converted" in caplog.text
+    assert sources(tmp_path / "out") == [1, 0, 2, 3]
+
+    # Other records (another size), the mtime the part recorded: size alone exposes the change.
+    shutil.rmtree(tmp_path / "out")  # the kept parts resume into a new output
+    recorded = shard0.stat().st_mtime_ns
+    write_shard(shard0, records[4:6])
+    os.utime(shard0, ns=(recorded, recorded))
+    calls.clear()
+    convert_rlds(cfg)
+    assert calls == [shard0.name]  # shard 1 did not change: its part is reused
+    assert sources(tmp_path / "out") == [4, 5, 2, 3]
+
+
 def test_parallel_workers_write_the_same_dataset(tmp_path):
     records = sample_records()[:4]
     raw = make_raw_dir(tmp_path / "raw", [records[:2], records[2:]])
