@@ -10,6 +10,7 @@ from lerobot.utils.constants import ACTION, ACTION_TOKENS, OBS_LANGUAGE_TOKENS
 
 from lerobot_salt.policies.salt_minivla import (
     SaltMinivlaConfig,
+    SaltMinivlaConfigError,
     SaltMinivlaPolicy,
     SaltMinivlaPromptProcessorStep,
     evaluate_policy_on_dataset,
@@ -39,15 +40,39 @@ def _train(policy, pre, dataset, steps: int, lr: float = 3e-3) -> list[float]:
 
 
 def test_config_requires_a_tokenizer():
-    with pytest.raises(ValueError, match="--policy.action_tokenizer"):
+    with pytest.raises(SaltMinivlaConfigError, match="--policy.action_tokenizer"):
         SaltMinivlaConfig(device="cpu")
 
 
 def test_config_validation_quotes_values():
-    with pytest.raises(ValueError, match="Got 9 for `n_action_steps` and 8 for `chunk_size`"):
+    with pytest.raises(SaltMinivlaConfigError, match="Got 9 for `n_action_steps` and 8 for `chunk_size`"):
         SaltMinivlaConfig(action_tokenizer="x", n_action_steps=9, device="cpu")
-    with pytest.raises(ValueError, match="instruction"):
+    with pytest.raises(SaltMinivlaConfigError, match="instruction"):
         SaltMinivlaConfig(action_tokenizer="x", prompt_template="no placeholder", device="cpu")
+
+
+@pytest.mark.parametrize(
+    ("flags", "message"),
+    [
+        ([], "salt_minivla needs an action tokenizer: pass --policy.action_tokenizer="),
+        (["--policy.action_tokenizer=x", "--policy.dtype=float16"], "dtype must be one of"),
+    ],
+)
+def test_lerobot_train_parser_shows_our_config_errors(flags, message, monkeypatch, capsys, tmp_path):
+    """The real `lerobot-train` entry point (LeRobot's parser.wrap + draccus): our message, not draccus's
+    "Couldn't instantiate class SaltMinivlaConfig", reaches the user, with exit status 1 and no traceback."""
+    import sys
+
+    from lerobot.scripts import lerobot_train
+
+    argv = ["lerobot-train", "--policy.type=salt_minivla", "--dataset.repo_id=local/x", *flags]
+    monkeypatch.setattr(sys, "argv", [*argv, f"--output_dir={tmp_path / 'out'}"])
+    with pytest.raises(SystemExit) as exit_info:
+        lerobot_train.main()
+    err = capsys.readouterr().err
+    assert exit_info.value.code == 1
+    assert message in err and "Couldn't instantiate" not in err, err
+    assert not (tmp_path / "out").exists()
 
 
 def test_bfloat16_falls_back_to_float32_on_cpu(caplog):
@@ -116,6 +141,72 @@ def test_images_resized_scaled_or_rejected(tiny_policies):
         policy.predict_action_chunk({**batch, IMAGE_KEY: batch[IMAGE_KEY].permute(0, 2, 3, 1)})
     with pytest.raises(ValueError, match=r"expected floats in \[0, 1\]"):
         policy.predict_action_chunk({**batch, IMAGE_KEY: batch[IMAGE_KEY] * 255})
+
+
+def test_non_finite_image_is_an_error_naming_the_camera(tiny_policies):
+    """A NaN image used to give NaN logits, ids [0, ...], a 'valid' chunk and an executed action."""
+    policy, pre, _, ds = tiny_policies("vqvae")
+    batch = pre(fixed_batch(ds))
+    before = policy.invalid_chunks
+    for value in (float("nan"), float("inf")):
+        img = batch[IMAGE_KEY].clone()
+        img[2, 1, 5, 7] = value
+        policy.reset()
+        with pytest.raises(
+            ValueError, match=rf"image '{IMAGE_KEY}' has non-finite values .* sample\(s\) \[2\]"
+        ):
+            policy.select_action({**batch, IMAGE_KEY: img})
+        assert len(policy._action_queue) == 0  # nothing was queued, nothing executed
+    assert policy.invalid_chunks == before
+
+
+def test_nan_logits_are_an_error_not_id_zero(tiny_policies):
+    """Non-finite weights (or any NaN reaching the LM) never become a silent chunk of id 0."""
+    policy, pre, _, ds = tiny_policies("bin")
+    batch = pre(fixed_batch(ds))
+    bias = policy.projector.mlp[-1].bias
+    saved = bias.detach().clone()
+    try:
+        with torch.no_grad():
+            bias[0] = float("nan")
+        with pytest.raises(ValueError, match=r"NaN action logits for sample\(s\) \[0, 1, 2, 3\]"):
+            policy.predict_action_chunk(batch)
+    finally:
+        with torch.no_grad():
+            bias.copy_(saved)
+
+
+def test_task_must_be_an_instruction_string(tiny_policies):
+    """`task=[None]` used to become the prompt "None"."""
+    _, pre, _, ds = tiny_policies("vqvae")
+    raw = fixed_batch(ds)
+    with pytest.raises(ValueError, match=r"'task' entry 1 of the batch is None \(NoneType\)"):
+        pre({**raw, "task": [raw["task"][0], None, *raw["task"][2:]]})
+    with pytest.raises(ValueError, match=r"'task' entry 0 of the batch is 3 \(int\)"):
+        pre({**raw, "task": [3, *raw["task"][1:]]})
+
+
+def test_fewer_tasks_than_images_names_both_sizes(tiny_policies):
+    policy, pre, _, ds = tiny_policies("vqvae")
+    raw = fixed_batch(ds, (0, 17))
+    batch = pre({**raw, "task": raw["task"][:1]})
+    with pytest.raises(ValueError, match=rf"batch sizes differ: {IMAGE_KEY}: 2 image\(s\) but 1 prompt\(s\)"):
+        policy.predict_action_chunk(batch)
+
+
+def test_batch_size_change_without_reset_is_an_error(tiny_policies):
+    """A queued chunk of another batch size is never returned: the old code served it as the new batch's."""
+    policy, pre, _, ds = tiny_policies("vqvae")
+    four, two = pre(fixed_batch(ds)), pre(fixed_batch(ds, (0, 17)))
+    policy.reset()
+    assert policy.select_action(four).shape == (4, 7)
+    with pytest.raises(ValueError, match="batch of 2 samples but its queued chunk was predicted for 4"):
+        policy.select_action(two)
+    policy.reset()
+    first = policy.select_action(two)
+    assert first.shape == (2, 7)
+    torch.testing.assert_close(first, policy.predict_action_chunk(two)[:, 0], rtol=0, atol=0)
+    policy.reset()
 
 
 def test_long_instruction_truncated_with_warning(tiny_lm_dir, caplog):

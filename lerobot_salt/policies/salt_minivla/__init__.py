@@ -4,7 +4,10 @@ Importing this package registers the ``salt_minivla`` policy config and the ``sa
 processor step with LeRobot.
 """
 
-from lerobot_salt.policies.salt_minivla.configuration_salt_minivla import SaltMinivlaConfig
+from lerobot_salt.policies.salt_minivla.configuration_salt_minivla import (
+    SaltMinivlaConfig,
+    SaltMinivlaConfigError,
+)
 from lerobot_salt.policies.salt_minivla.evaluation import evaluate_policy_on_dataset
 from lerobot_salt.policies.salt_minivla.modeling_salt_minivla import SaltMinivlaPolicy
 from lerobot_salt.policies.salt_minivla.processor_salt_minivla import (
@@ -16,6 +19,7 @@ from lerobot_salt.policies.salt_minivla.processor_salt_minivla import (
 
 __all__ = [
     "SaltMinivlaConfig",
+    "SaltMinivlaConfigError",
     "SaltMinivlaPolicy",
     "SaltMinivlaPromptProcessorStep",
     "evaluate_policy_on_dataset",

@@ -18,6 +18,7 @@ import logging
 from dataclasses import dataclass, field
 from typing import Any
 
+from draccus.utils import ParsingError
 from lerobot.configs import NormalizationMode, PreTrainedConfig
 from lerobot.optim import AdamWConfig
 from lerobot.utils.constants import ACTION
@@ -33,6 +34,16 @@ MINIVLA_QWEN_PROMPT = (
 
 DTYPES = ("float32", "bfloat16")
 ON_INVALID_CHUNK = ("warn", "raise")
+
+
+class SaltMinivlaConfigError(ParsingError):
+    """An invalid ``salt_minivla`` setting (raised by :class:`SaltMinivlaConfig` on construction).
+
+    Deliberately not a ``ValueError``: draccus (the parser of ``lerobot-train`` / ``lerobot-eval``) turns a
+    ``ValueError`` or ``TypeError`` from ``__post_init__`` into "Couldn't instantiate class SaltMinivlaConfig
+    using the given arguments" and drops its message. A ``draccus.utils.ParsingError`` passes through with its
+    text, so the CLI prints it as ``error: ... PreTrainedConfig: <this message>`` and exits 1.
+    """
 
 
 @PreTrainedConfig.register_subclass("salt_minivla")
@@ -145,38 +156,44 @@ class SaltMinivlaConfig(PreTrainedConfig):
     def __post_init__(self) -> None:
         super().__post_init__()
         if self.action_tokenizer is None and self.action_tokenizer_config is None:
-            raise ValueError(
+            raise SaltMinivlaConfigError(
                 "salt_minivla needs an action tokenizer: pass --policy.action_tokenizer=<directory or hub id> "
                 "of a tokenizer saved by `lerobot-salt-train-tokenizer` (bin, fast, vqvae or salt)"
             )
         if self.n_obs_steps != 1:
-            raise ValueError(f"salt_minivla sees the current frame only; got n_obs_steps={self.n_obs_steps}")
+            raise SaltMinivlaConfigError(
+                f"salt_minivla sees the current frame only; got n_obs_steps={self.n_obs_steps}"
+            )
         if not 1 <= self.n_action_steps <= self.chunk_size:
-            raise ValueError(
+            raise SaltMinivlaConfigError(
                 f"n_action_steps must be in [1, chunk_size]. Got {self.n_action_steps} for `n_action_steps` "
                 f"and {self.chunk_size} for `chunk_size`."
             )
         if not self.vision_backbones:
-            raise ValueError("vision_backbones must name at least one vision tower (hub id or directory)")
+            raise SaltMinivlaConfigError(
+                "vision_backbones must name at least one vision tower (hub id or directory)"
+            )
         if self.vision_backbone_configs is not None and len(self.vision_backbone_configs) != len(
             self.vision_backbones
         ):
-            raise ValueError(
+            raise SaltMinivlaConfigError(
                 f"vision_backbone_configs has {len(self.vision_backbone_configs)} entries for "
                 f"{len(self.vision_backbones)} vision_backbones; leave it unset, the policy fills it"
             )
         if self.vision_feature_layer >= 0:
-            raise ValueError(
+            raise SaltMinivlaConfigError(
                 f"vision_feature_layer counts from the end (-1, -2, ...); got {self.vision_feature_layer}"
             )
         if "{instruction}" not in self.prompt_template:
-            raise ValueError(f"prompt_template must contain '{{instruction}}'; got {self.prompt_template!r}")
+            raise SaltMinivlaConfigError(
+                f"prompt_template must contain '{{instruction}}'; got {self.prompt_template!r}"
+            )
         if self.max_prompt_tokens < 1:
-            raise ValueError(f"max_prompt_tokens must be >= 1, got {self.max_prompt_tokens}")
+            raise SaltMinivlaConfigError(f"max_prompt_tokens must be >= 1, got {self.max_prompt_tokens}")
         if self.dtype not in DTYPES:
-            raise ValueError(f"dtype must be one of {DTYPES}, got {self.dtype!r}")
+            raise SaltMinivlaConfigError(f"dtype must be one of {DTYPES}, got {self.dtype!r}")
         if self.on_invalid_chunk not in ON_INVALID_CHUNK:
-            raise ValueError(
+            raise SaltMinivlaConfigError(
                 f"on_invalid_chunk must be one of {ON_INVALID_CHUNK}, got {self.on_invalid_chunk!r}"
             )
         if self.dtype == "bfloat16" and self.device == "cpu":

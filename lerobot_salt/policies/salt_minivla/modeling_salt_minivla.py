@@ -264,6 +264,13 @@ class SaltMinivlaPolicy(PreTrainedPolicy):
     def select_action(self, batch: dict[str, Tensor], **kwargs: Any) -> Tensor:
         """One normalized action (B, D) per call, from the queue of the last decoded chunk."""
         self.eval()
+        if len(self._action_queue) > 0:
+            queued, now = self._action_queue[0].shape[0], self._batch_size(batch)
+            if now != queued:
+                raise ValueError(
+                    f"select_action got a batch of {now} samples but its queued chunk was predicted for {queued}: "
+                    "call policy.reset() whenever the environments change (lerobot-eval does at every rollout)"
+                )
         if len(self._action_queue) == 0:
             chunk = self.predict_action_chunk(batch)[:, : self.config.n_action_steps]  # (B, n, D)
             self._action_queue.extend(chunk.transpose(0, 1))
@@ -278,8 +285,21 @@ class SaltMinivlaPolicy(PreTrainedPolicy):
         enabled = self.config.dtype == "bfloat16" and device.type == "cuda"
         return torch.autocast(device_type=device.type, dtype=torch.bfloat16, enabled=enabled)
 
+    def _batch_size(self, batch: dict[str, Tensor]) -> int:
+        """Samples in a batch, read from its first camera (the policy's one required input)."""
+        key = self.config.camera_keys[0]
+        if key not in batch:
+            raise KeyError(
+                f"batch has no image {key!r}; it has {sorted(k for k in batch if k.startswith('observation'))}"
+            )
+        return int(batch[key].shape[0])
+
     def _images(self, batch: dict[str, Tensor]) -> list[Tensor]:
-        """The configured cameras as float (B, 3, H, W) in [0, 1]; uint8 images are scaled, others rejected."""
+        """The configured cameras as float (B, 3, H, W) in [0, 1]; uint8 images are scaled, others rejected.
+
+        A non-finite value (NaN / inf) is an error naming the camera: it would otherwise flow through the towers
+        into NaN logits, whose argmax is id 0 at every position, a "valid" chunk the robot would execute.
+        """
         out = []
         for key in self.config.camera_keys:
             if key not in batch:
@@ -293,6 +313,12 @@ class SaltMinivlaPolicy(PreTrainedPolicy):
                 )
             if x.dtype == torch.uint8:
                 x = x.float() / 255.0
+            elif not bool(torch.isfinite(x).all()):
+                bad = (~torch.isfinite(x)).flatten(1).any(dim=1).nonzero().flatten().tolist()
+                raise ValueError(
+                    f"image {key!r} has non-finite values (NaN / inf) in sample(s) {bad} of the batch; "
+                    "check the camera / dataset frames feeding it"
+                )
             elif float(x.min()) < -1e-3 or float(x.max()) > 1.0 + 1e-3:
                 raise ValueError(
                     f"image {key!r} has values in [{float(x.min()):.3g}, {float(x.max()):.3g}]; expected floats in "
@@ -308,9 +334,17 @@ class SaltMinivlaPolicy(PreTrainedPolicy):
                 f"batch has no {OBS_LANGUAGE_TOKENS!r}: the preprocessor lacks its salt_minivla_prompt step "
                 "(build it with make_salt_minivla_pre_post_processors)"
             )
-        patches = [self.projector(self.vision(img)) for img in self._images(batch)]  # each (B, N, H_lm)
-        vis = torch.cat(patches, dim=1)  # (B, cams * N, H_lm)
+        images = self._images(batch)
         text_ids = batch[OBS_LANGUAGE_TOKENS].long()  # (B, L_p)
+        sizes = {key: int(img.shape[0]) for key, img in zip(self.config.camera_keys, images, strict=True)}
+        if len({*sizes.values(), int(text_ids.shape[0])}) != 1:
+            named = ", ".join(f"{key}: {n}" for key, n in sizes.items())
+            raise ValueError(
+                f"batch sizes differ: {named} image(s) but {text_ids.shape[0]} prompt(s) (task); give one "
+                "instruction per sample (observation['task'] = a list of B strings) and one image per sample"
+            )
+        patches = [self.projector(self.vision(img)) for img in images]  # each (B, N, H_lm)
+        vis = torch.cat(patches, dim=1)  # (B, cams * N, H_lm)
         text_mask = batch[OBS_LANGUAGE_ATTENTION_MASK].bool()  # (B, L_p), left-padded
         text = self.lm.get_input_embeddings()(text_ids).to(vis.dtype)  # (B, L_p, H_lm)
         vis_mask = torch.ones(vis.shape[:2], dtype=torch.bool, device=vis.device)
@@ -359,9 +393,11 @@ class SaltMinivlaPolicy(PreTrainedPolicy):
         mask = torch.zeros(b, vocab.max_tokens, dtype=torch.bool, device=device)
         remaining = torch.full((b,), vocab.symbols_per_chunk, dtype=torch.long, device=device)
         done = torch.zeros(b, dtype=torch.bool, device=device)
+        nan = torch.zeros(b, dtype=torch.bool, device=device)  # a NaN logit's argmax would be a silent id 0
         steps = 0
         for j in range(vocab.max_tokens):
             logits = vocab.logits(out.last_hidden_state[:, -1:], head, first_position=j)[:, 0]  # (B, K)
+            nan |= torch.isnan(logits).any(dim=-1)
             if vocab.variable_length:
                 logits = logits.masked_fill(~vocab.allowed(remaining), torch.finfo(logits.dtype).min)
             token = logits.argmax(dim=-1)  # (B,)
@@ -381,6 +417,11 @@ class SaltMinivlaPolicy(PreTrainedPolicy):
                 use_cache=True,
             )
             next_pos = next_pos + 1
+        if bool(nan.any()):
+            raise ValueError(
+                f"the LM gave NaN action logits for sample(s) {nan.nonzero().flatten().tolist()} of the batch "
+                "(non-finite weights or inputs); no action is returned"
+            )
         self.last_decode_steps = steps
         return ids[:, :steps], mask[:, :steps]
 

@@ -150,7 +150,14 @@ class SaltMinivlaPromptProcessorStep(ProcessorStep):
                 f"salt_minivla needs an instruction: no {self.task_key!r} in the batch (datasets give it per "
                 "frame; at inference put the instruction in observation['task'])"
             )
-        tasks = [tasks] if isinstance(tasks, str) else [str(t) for t in tasks]
+        tasks = [tasks] if isinstance(tasks, str) else list(tasks)
+        bad = [i for i, t in enumerate(tasks) if not isinstance(t, str)]
+        if bad:
+            raise ValueError(
+                f"salt_minivla needs one instruction string per sample; {self.task_key!r} entry {bad[0]} of the "
+                f"batch is {tasks[bad[0]]!r} ({type(tasks[bad[0]]).__name__}): set observation['task'] to the "
+                "instruction text"
+            )
         ids, mask = self.encode(tasks)
         observation = dict(new.get(TransitionKey.OBSERVATION) or {})
         observation[OBS_LANGUAGE_TOKENS] = ids
