@@ -166,12 +166,10 @@ def episode_frames(episode: BridgeEpisode, action_mode: str) -> tuple[np.ndarray
     return actions, states[:-1], np.arange(1, n_steps - 1)
 
 
-def _decode_image(jpeg: bytes, shape: tuple[int, ...], where: str) -> np.ndarray:
+def _decode_jpeg(jpeg: bytes) -> np.ndarray:
+    """One encoded frame as uint8 (H, W, 3)."""
     image = Image.open(BytesIO(jpeg))
-    array = np.asarray(image if image.mode == "RGB" else image.convert("RGB"))
-    if shape and array.shape != tuple(shape):
-        raise ValueError(f"{where}: decoded image has shape {array.shape}, features.json declares {shape}")
-    return array
+    return np.asarray(image if image.mode == "RGB" else image.convert("RGB"))
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -381,6 +379,42 @@ def check_finite_stats(path: Path) -> None:
                 raise ValueError(f"{path}: non-finite statistic {key}/{stat}: {values}")
 
 
+def _episode_images(
+    episode: BridgeEpisode,
+    steps: np.ndarray,
+    views: list[str],
+    layout: RLDSLayout,
+    cfg: BridgeConvertConfig,
+    where: str,
+) -> dict[str, list[np.ndarray]]:
+    """The decoded frames of each view at ``steps``, all before the first frame is added to the dataset.
+
+    An undecodable JPEG skips the whole record under ``skip_corrupt_records`` (else raises naming step and
+    camera); a decoded shape that differs from the declared one always raises.
+    """
+    out: dict[str, list[np.ndarray]] = {}
+    for v in views:
+        out[v] = []
+        for step in steps:
+            at = f"{where} step {step} camera {v}"
+            try:
+                image = _decode_jpeg(episode.images[v][step])
+            except (OSError, ValueError, SyntaxError) as err:  # PIL's UnidentifiedImageError is an OSError
+                if cfg.skip_corrupt_records:
+                    raise _SkippedRecordError("undecodable JPEG") from err
+                raise ValueError(
+                    f"{at}: undecodable JPEG ({type(err).__name__}: {err}); pass --skip_corrupt_records=true "
+                    "to skip and count the record"
+                ) from err
+            shape = layout.views[v]
+            if shape and image.shape != tuple(shape):
+                raise ValueError(
+                    f"{at}: decoded image has shape {image.shape}, features.json declares {shape}"
+                )
+            out[v].append(image)
+    return out
+
+
 def convert_shard(
     cfg: BridgeConvertConfig, layout: RLDSLayout, shard: Path, declared: int, part_dir: Path
 ) -> ShardResult:
@@ -424,23 +458,23 @@ def _convert_shard(
         if len(steps) == 0:
             skipped[f"too short for action_mode={cfg.action_mode}"] += 1
             continue
+        try:
+            images = _episode_images(episode, steps, views, layout, cfg, where)
+        except _SkippedRecordError as reason:
+            skipped[str(reason)] += 1
+            continue
         if dataset is None:
             dataset = LeRobotDataset.create(
                 repo_id=f"local/{part_dir.name}", fps=FPS, features=features, root=part_dir,
                 robot_type=ROBOT_TYPE, use_videos=cfg.use_videos,
             )  # fmt: skip
-        black = dict.fromkeys(views, True)
         for i, step in enumerate(steps):
             frame = {STATE_KEY: states[i], ACTION_KEY: actions[i], "task": episode.instructions[step]}
             for v in views:
-                image = _decode_image(
-                    episode.images[v][step], layout.views[v], f"{where} step {step} view {v}"
-                )
-                black[v] = black[v] and not image.any()
-                frame[IMAGE_PREFIX + v] = image
+                frame[IMAGE_PREFIX + v] = images[v][i]
             dataset.add_frame(frame)
         dataset.save_episode(parallel_encoding=False)
-        blank_views.update(v for v, is_black in black.items() if is_black)
+        blank_views.update(v for v in views if not any(image.any() for image in images[v]))
         instructions[episode.instructions[steps[0]]] += 1
         rows.append({"shard": shard.name, "record_index": record.index, **episode.metadata})
         result.episodes += 1

@@ -393,6 +393,28 @@ def test_nonfinite_stats_are_refused_on_write(tmp_path):
         bridge.check_finite_stats(path)
 
 
+def test_undecodable_jpeg_names_shard_record_step_camera_or_is_skipped(tmp_path):
+    records = sample_records()[:3]
+    frames = ref_decode(records[1])["steps/observation/image_0"]
+    frames[4] = b"not a jpeg" * 10
+    records[1] = edited(records[1], **{"steps/observation/image_0": frames})
+    frames = ref_decode(records[2])["steps/observation/image_1"]
+    frames[5] = frames[5][: len(frames[5]) // 2]  # truncated
+    records[2] = edited(records[2], **{"steps/observation/image_1": frames})
+    raw = make_raw_dir(tmp_path / "raw", [records])
+    shard = next(raw.glob("*.tfrecord-*")).name
+    cfg = BridgeConvertConfig(raw_dir=raw, output_dir=tmp_path / "out", cameras=["image_0", "image_1"])
+    with pytest.raises(
+        ValueError,
+        match=rf"{shard} record 1 .* step 4 camera image_0: undecodable JPEG .*--skip_corrupt_records",
+    ):
+        convert_rlds(cfg)
+    cfg.skip_corrupt_records = True
+    summary = convert_rlds(cfg)
+    assert (summary.episodes, summary.frames, summary.skipped) == (1, 8, {"undecodable JPEG": 2})
+    assert load(tmp_path / "out").meta.episodes["bridge/record_index"] == [0]
+
+
 def test_missing_feature_is_named(tmp_path):
     records = sample_records()[:2]
     records[1] = edited(records[1], **{"steps/observation/state": None})
