@@ -50,7 +50,8 @@ from safetensors.torch import load_file, save_file
 from torch import nn
 from tqdm import tqdm
 
-from lerobot_salt.tokenizers.base import ActionTokenizer, TokenizerConfig, get_tokenizer_class
+from lerobot_salt.atomic import atomic_write_json
+from lerobot_salt.tokenizers.base import CONFIG_NAME, ActionTokenizer, TokenizerConfig, get_tokenizer_class
 from lerobot_salt.tokenizers.chunking import (
     Episode,
     EpisodeBatch,
@@ -67,6 +68,7 @@ logger = logging.getLogger(__name__)
 CHECKPOINTS_DIR = "checkpoints"
 LAST_LINK = "last"
 TOKENIZER_DIR = "tokenizer"
+METRICS_FILE = "metrics.json"
 
 
 # ================================================================================================ configs
@@ -126,6 +128,10 @@ class TrainTokenizerConfig:
     save_freq: int = 1000
     # Continue from output_dir/checkpoints/last (same dataset and tokenizer config required).
     resume: bool = False
+    # Replace the fitted artifact (tokenizer/, metrics.json, training_curves.png) an earlier run left in
+    # output_dir; without it such a directory is refused. Checkpoints are never replaced: continue them with
+    # --resume=true, or use a new --output_dir.
+    overwrite: bool = False
     # Warn when a group's held-out code perplexity falls below this (codebook collapse guard).
     collapse_perplexity: float = 4.0
     # Upload output_dir/tokenizer to the Hub as ``repo_id`` when done.
@@ -518,6 +524,40 @@ def _short(metrics: dict[str, float]) -> str:
     return " ".join(f"{k}={v:.4g}" for k, v in keep.items())
 
 
+def check_output_dir(cfg: TrainTokenizerConfig) -> None:
+    """Refuse, before any work, a run that would overwrite an earlier run's results without being told to.
+
+    Checkpoints need ``--resume=true`` (a trained type); a saved tokenizer or ``metrics.json`` alone (a fitted
+    Bin / FAST run, or a finished run whose checkpoints were deleted) needs ``--overwrite=true``.
+    """
+    out_dir = Path(cfg.output_dir)
+    kind = cfg.tokenizer.type
+    if cfg.resume and cfg.overwrite:
+        raise ValueError("--resume=true continues a run and --overwrite=true replaces one: pass only one")
+    if cfg.resume and kind not in OBJECTIVES:
+        raise ValueError(
+            f"--resume=true continues a trained tokenizer's checkpoints, but {kind!r} is fitted in one pass "
+            f"(trained types: {sorted(OBJECTIVES)}); pass --overwrite=true to fit it again into {out_dir}"
+        )
+    ckpts = out_dir / CHECKPOINTS_DIR
+    if not cfg.resume and (ckpts.exists() or ckpts.is_symlink()):
+        raise FileExistsError(
+            f"{out_dir} already holds checkpoints ({ckpts}); pass --resume=true to continue them or a new "
+            "--output_dir (--overwrite=true never replaces checkpoints)"
+        )
+    earlier = [n for n in (TOKENIZER_DIR, METRICS_FILE) if (out_dir / n).exists()]
+    if earlier and not (cfg.resume or cfg.overwrite):
+        saved = out_dir / TOKENIZER_DIR / CONFIG_NAME
+        try:
+            what = f"a {json.loads(saved.read_text())['type']!r} tokenizer"
+        except (OSError, ValueError, KeyError, TypeError):
+            what = "an earlier run's results"
+        raise FileExistsError(
+            f"{out_dir} already holds {what} ({', '.join(earlier)}); pass --overwrite=true to replace it or "
+            "a new --output_dir"
+        )
+
+
 def run(cfg: TrainTokenizerConfig) -> dict[str, Any]:
     """Fit or train ``cfg.tokenizer``, save it under ``output_dir/tokenizer``, write metrics and plots.
 
@@ -528,10 +568,7 @@ def run(cfg: TrainTokenizerConfig) -> dict[str, Any]:
     from accelerate.utils import set_seed
 
     out_dir = Path(cfg.output_dir)
-    if not cfg.resume and (out_dir / CHECKPOINTS_DIR).exists():
-        raise FileExistsError(
-            f"{out_dir} already holds checkpoints; pass --resume=true or a new --output_dir"
-        )
+    check_output_dir(cfg)
     out_dir.mkdir(parents=True, exist_ok=True)
     set_seed(cfg.seed)
     train, val = prepare_data(cfg)
@@ -563,9 +600,7 @@ def run(cfg: TrainTokenizerConfig) -> dict[str, Any]:
     final["train_last"] = history["train"][-1] if history["train"] else {}
     final["history"] = history
     tokenizer.save_pretrained(out_dir / TOKENIZER_DIR)
-    tmp = out_dir / ".metrics.json.partial"
-    tmp.write_text(json.dumps(final, indent=2))
-    os.replace(tmp, out_dir / "metrics.json")
+    atomic_write_json(out_dir / METRICS_FILE, final)
     if history["train"] or history["val"]:
         plot_curves(history, out_dir / "training_curves.png")
     logger.info("saved %s; held-out %s", out_dir / TOKENIZER_DIR, _short(final.get("heldout", {})))

@@ -166,6 +166,30 @@ def test_crash_during_save_keeps_last_complete_checkpoint(dataset_root, straight
     assert_same_state(checkpoint_state(out, 8), checkpoint_state(straight_run, 8))
 
 
+def test_a_fitted_artifact_is_never_overwritten_without_overwrite(dataset_root, tmp_path, monkeypatch):
+    out = tmp_path / "fitted"
+    data = ["--dataset.repo_id=local/bridge_like", f"--dataset.root={dataset_root}", f"--output_dir={out}"]
+    cli(monkeypatch, *data, "--tokenizer.type=bin", "--tokenizer.n_bins=32")
+    saved = {p.name: p.read_bytes() for p in (out / "tokenizer").iterdir()}
+    metrics = (out / "metrics.json").read_bytes()
+    for again in (["--tokenizer.type=fast"], ["--tokenizer.type=bin"]):  # another type, or the same one
+        with pytest.raises(FileExistsError, match=r"holds a 'bin' tokenizer .*--overwrite=true"):
+            cli(monkeypatch, *data, *again)
+    assert {p.name: p.read_bytes() for p in (out / "tokenizer").iterdir()} == saved
+    assert (out / "metrics.json").read_bytes() == metrics
+    with pytest.raises(ValueError, match="'bin' is fitted in one pass"):  # nothing to resume
+        cli(monkeypatch, *data, "--tokenizer.type=bin", "--resume=true")
+    with pytest.raises(ValueError, match="pass only one"):
+        cli(monkeypatch, *data, "--tokenizer.type=bin", "--resume=true", "--overwrite=true")
+    cli(monkeypatch, *data, "--tokenizer.type=bin", "--tokenizer.n_bins=64", "--overwrite=true")
+    assert ActionTokenizer.from_pretrained(out / "tokenizer").config.n_bins == 64
+    assert json.loads((out / "metrics.json").read_text())["vocab_size"] == 64
+    # Checkpoints are never replaced by --overwrite.
+    (out / "checkpoints").mkdir()
+    with pytest.raises(FileExistsError, match="--overwrite=true never replaces checkpoints"):
+        cli(monkeypatch, *data, "--tokenizer.type=bin", "--overwrite=true")
+
+
 def test_resume_without_checkpoint_fails(dataset_root, tmp_path):
     with pytest.raises(FileNotFoundError, match="does not exist"):
         run(tiny_cfg(dataset_root, tmp_path / "none", steps=2, resume=True))
