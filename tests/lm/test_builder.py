@@ -76,6 +76,20 @@ def test_sinusoidal_positions_unit_rms_and_distinct():
     assert torch.cdist(pe, pe).add(torch.eye(16) * 10).min() > 0.1
 
 
+def test_sinusoidal_positions_hand_values():
+    """PE(i)[2k] = sqrt(2) sin(i / 10000^(2k/H)), PE(i)[2k+1] = sqrt(2) cos(i / 10000^(2k/H))."""
+    pe = sinusoidal_positions(3, 4)
+    r = math.sqrt(2.0)
+    expected = torch.tensor(
+        [
+            [0.0, r, 0.0, r],
+            [r * math.sin(1.0), r * math.cos(1.0), r * math.sin(0.01), r * math.cos(0.01)],
+            [r * math.sin(2.0), r * math.cos(2.0), r * math.sin(0.02), r * math.cos(0.02)],
+        ]
+    )
+    torch.testing.assert_close(pe, expected)
+
+
 def test_target_tokenizer_counts_empty_and_truncated(tiny_lm_dir):
     tok = AutoTokenizer.from_pretrained(tiny_lm_dir)
     targets = TargetTokenizer(tok, max_tokens=3)

@@ -1,6 +1,7 @@
 """SALT's alignment objective: gradients, the frozen LM, episode batching, instruction bookkeeping, the CLI."""
 
 import json
+import math
 import sys
 
 import numpy as np
@@ -93,6 +94,76 @@ def test_alignment_gradient_reaches_encoder_and_lm_stays_bit_identical(tiny_lm_d
     assert all(torch.equal(v, lm.state_dict()[k]) for k, v in before.items())
     assert set(metrics) >= {"recon_l1", "align_loss", "align_ppl", "align_gain", "align_empty_instructions"}
     assert metrics["align_ppl"] == pytest.approx(np.exp(metrics["align_loss"]), rel=1e-6)
+
+
+@pytest.mark.parametrize("weight", [0.0, 0.5])
+def test_salt_loss_is_vq_loss_plus_lambda_times_align_loss(tiny_lm_dir, weight):
+    """L = (L_recon + L_VQ) + lambda * L_align, in value and in gradient, against the separately computed parts.
+
+    The gain only reaches L_align, so d L / d log_gain = lambda * d L_align / d log_gain: a flipped sign, an
+    ignored lambda or a detached alignment term each changes a number below.
+    """
+    obj, eps = objective(tiny_lm_dir, salt_config(tiny_lm_dir, weight=weight))
+    obj.eval()  # no EMA / k-means updates: every call sees the same tokenizer
+    obj.log_gain.data.fill_(float(np.log(0.05)))
+    batch = collate_episodes(eps, obj.tokenizer.stats, 8)
+    total, metrics = obj(batch)
+    out = obj.tokenizer(batch.chunks)
+    vq_loss, _ = obj.tokenizer.training_loss(batch, out)
+    align = obj.alignment(out.latents, batch).loss
+    assert (
+        float(align.detach()) > 1.0
+    )  # CE in nats over the tiny LM's 320 words: the two signs differ by >= lambda nats
+    torch.testing.assert_close(total, vq_loss + weight * align, rtol=1e-6, atol=1e-7)
+    assert metrics["align_loss"] == pytest.approx(float(align), rel=1e-6)
+    (g_total,) = torch.autograd.grad(total, obj.log_gain)
+    (g_align,) = torch.autograd.grad(align, obj.log_gain)
+    assert abs(float(g_align)) > 1e-4
+    torch.testing.assert_close(g_total, weight * g_align, rtol=1e-5, atol=1e-9)
+
+
+def _hand_positional_encoding(n: int, dim: int) -> torch.Tensor:
+    """PE(i)[2k] = sin(i / 10000^(2k/H)), PE(i)[2k+1] = cos(same), times sqrt(2) (unit RMS), written out."""
+    pe = torch.zeros(n, dim, dtype=torch.float64)
+    for i in range(n):
+        for k in range(dim // 2):
+            angle = i / 10000.0 ** (2 * k / dim)
+            pe[i, 2 * k], pe[i, 2 * k + 1] = math.sin(angle), math.cos(angle)
+    return (pe * math.sqrt(2.0)).float()
+
+
+@pytest.mark.parametrize("positional_encoding", [True, False])
+def test_the_lm_reads_exactly_g_times_q_plus_pe(tiny_lm_dir, positional_encoding):
+    """What enters the frozen LM in the prefix slots of episode e is ``g * q_i + PE(i)`` (PE at the embedding
+    RMS), for the chunks ``prefix_slots`` picks, captured at the LM's own input."""
+    obj, eps = objective(tiny_lm_dir, salt_config(tiny_lm_dir, positional_encoding=positional_encoding))
+    obj.eval()
+    gain = 0.05
+    obj.log_gain.data.fill_(float(np.log(gain)))
+    batch = collate_episodes(eps, obj.tokenizer.stats, 8)  # 2, 5 and 3 chunks
+    seen = {}
+
+    def capture(module, args, kwargs):
+        seen["embeds"] = kwargs["inputs_embeds"].detach().clone()
+
+    handle = obj.frozen.lm.base_model.register_forward_pre_hook(capture, with_kwargs=True)
+    try:
+        with torch.no_grad():
+            latents = obj.tokenizer(batch.chunks).latents  # (C, H): q_i per chunk
+            obj.alignment(latents, batch)
+    finally:
+        handle.remove()
+    hidden = latents.shape[1]
+    pe = _hand_positional_encoding(5, hidden) * embedding_rms(obj.frozen.lm)
+    if positional_encoding:
+        assert float(pe[1:].abs().mean()) > 1e-3  # far above the tolerance: a dropped PE cannot pass
+    else:
+        pe = torch.zeros_like(pe)
+    first = 0
+    for e, n in enumerate([2, 5, 3]):
+        expected = gain * latents[first : first + n] + pe[:n]  # (n, H) chunks in time order
+        torch.testing.assert_close(seen["embeds"][e, :n], expected, rtol=1e-5, atol=1e-6)
+        first += n
 
 
 def test_gain_is_initialised_to_the_embedding_scale(tiny_lm_dir):
