@@ -31,11 +31,15 @@ Two sources give one schema (fps 5, robot ``widowx``):
 ``action_mode`` (default ``bridge_orig``, the relabelling of Octo / OpenVLA ``bridge_orig_dataset_transform``
 that ``IPEC-COMMUNITY/bridge_orig_lerobot`` and SimplerEnv-evaluated policies use):
 
-- ``bridge_orig``: drop step 0 (its action is all zeros); binarize the gripper command (> 0.95 -> 1 open,
+- ``bridge_orig``: drop step 0 (as Octo does; its movement is ~0, its gripper 1.0 in the sample); binarize the gripper command (> 0.95 -> 1 open,
   < 0.05 -> 0 closed, values in between take the next decided value); action ``t`` = state ``t+1`` - state
   ``t`` on xyz/rpy (plain differences, no angle wrapping) with the binarized gripper; the last step, which
   has no next state, is dropped. An episode of S steps gives S - 2 frames, frame ``t`` showing step ``t+1``.
 - ``raw``: the release's commanded actions, every step, gripper continuous in [0, 1].
+
+``jpeg_decoder`` (default ``tfds``): the camera views are decoded into the pixels TFDS gives (libjpeg's
+INTEGER_FAST IDCT, through ``simplejpeg``), as every TFDS-based BridgeV2 pipeline saw them; ``pil`` decodes
+with Pillow's accurate IDCT instead (see ``decode_jpeg``).
 
 The TensorFlow-free reader (CRC-32C, TFRecord framing, ``tf.train.Example``, the RLDS layout) lives in
 ``lerobot_salt.data.rlds``; its public names are importable from here too.
@@ -57,6 +61,7 @@ from io import BytesIO
 from pathlib import Path
 
 import numpy as np
+import simplejpeg
 from PIL import Image
 from tqdm import tqdm
 
@@ -76,6 +81,7 @@ IMAGE_PREFIX = "observation.images."
 MOTOR_NAMES = ["x", "y", "z", "roll", "pitch", "yaw", "gripper"]
 ACTION_MODES = ("bridge_orig", "raw")
 SOURCES = ("rlds", "lerobot_v21")
+JPEG_DECODERS = ("tfds", "pil")
 SUMMARY_FILE = "meta/bridge_conversion.json"
 _DONE_FILE = "shard_done.json"
 _OPTIONS_FILE = "options.json"
@@ -166,8 +172,22 @@ def episode_frames(episode: BridgeEpisode, action_mode: str) -> tuple[np.ndarray
     return actions, states[:-1], np.arange(1, n_steps - 1)
 
 
-def _decode_jpeg(jpeg: bytes) -> np.ndarray:
-    """One encoded frame as uint8 (H, W, 3)."""
+def decode_jpeg(jpeg: bytes, decoder: str = "tfds") -> np.ndarray:
+    """One encoded frame as uint8 (H, W, 3), decoded as ``decoder`` says.
+
+    - ``tfds``: libjpeg-turbo's INTEGER_FAST IDCT with fancy (smooth) chroma upsampling, through
+      ``simplejpeg``: the pixels TensorFlow's ``decode_jpeg`` gives at its defaults, so TFDS and every pipeline that reads
+      BridgeV2 through it (Octo, OpenVLA, miniVLA). Identical to TFDS 4.9.10 on every frame of the shared
+      sample (``tests/data/test_bridge.py``).
+    - ``pil``: Pillow's decoding (libjpeg's accurate ISLOW IDCT): up to 17 levels away from ``tfds``.
+
+    Raises:
+        ValueError / OSError: on bytes that do not decode (simplejpeg / PIL).
+    """
+    if decoder == "tfds":
+        return simplejpeg.decode_jpeg(jpeg, colorspace="RGB", fastdct=True, fastupsample=False)
+    if decoder != "pil":
+        raise ValueError(f"jpeg decoder {decoder!r} is not one of {list(JPEG_DECODERS)}")
     image = Image.open(BytesIO(jpeg))
     return np.asarray(image if image.mode == "RGB" else image.convert("RGB"))
 
@@ -204,6 +224,9 @@ class BridgeConvertConfig:
     keep_blank_instructions: bool = True
     # Store views as AV1 videos (far smaller, lossy) instead of lossless PNG frames in the parquet files.
     use_videos: bool = False
+    # JPEG decoding: "tfds" (the pixels TFDS / TensorFlow give, as Octo, OpenVLA and miniVLA trained on) or
+    # "pil" (Pillow's accurate IDCT, up to 17 levels away from TFDS's).
+    jpeg_decoder: str = "tfds"
 
     # Robustness and throughput.
     # Skip (and count) records with a CRC mismatch and the rest of a truncated shard instead of raising.
@@ -222,6 +245,7 @@ class BridgeConvertConfig:
         for name, value, choices in (
             ("source", self.source, SOURCES),
             ("action_mode", self.action_mode, ACTION_MODES),
+            ("jpeg_decoder", self.jpeg_decoder, JPEG_DECODERS),
         ):
             if value not in choices:
                 hint = difflib.get_close_matches(value, choices, n=1)
@@ -398,7 +422,7 @@ def _episode_images(
         for step in steps:
             at = f"{where} step {step} camera {v}"
             try:
-                image = _decode_jpeg(episode.images[v][step])
+                image = decode_jpeg(episode.images[v][step], cfg.jpeg_decoder)
             except (OSError, ValueError, SyntaxError) as err:  # PIL's UnidentifiedImageError is an OSError
                 if cfg.skip_corrupt_records:
                     raise _SkippedRecordError("undecodable JPEG") from err
@@ -572,6 +596,7 @@ def convert_rlds(cfg: BridgeConvertConfig) -> ConversionSummary:
     options = {
         "raw_dir": str(layout.root.resolve()), "split": cfg.split, "action_mode": cfg.action_mode, "cameras": views,
         "keep_blank_instructions": cfg.keep_blank_instructions, "use_videos": cfg.use_videos,
+        "jpeg_decoder": cfg.jpeg_decoder,
     }  # fmt: skip
     if (parts / _OPTIONS_FILE).is_file():
         previous = json.loads((parts / _OPTIONS_FILE).read_text())

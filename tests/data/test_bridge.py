@@ -4,6 +4,7 @@ Reference values come from an independent decoder: protobuf's own parser, driven
 descriptor built here, reads the shared sample's records (written by TensorFlow, CRCs included).
 """
 
+import hashlib
 import json
 import logging
 import os
@@ -34,6 +35,8 @@ from lerobot_salt.data.bridge import (
 
 SAMPLE = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "bridge_rlds_sample" / "1.0.0"
 TRAIN_SHARD = SAMPLE / "bridge_dataset-train.tfrecord-00000-of-00001"
+# What tensorflow-datasets 4.9.10 (TF 2.22) returns for the sample: sha256 of every decoded frame, train ep. 0.
+TFDS_REFERENCE = SAMPLE.parent / "tfds_reference"
 CONFIGS = Path(__file__).resolve().parents[2] / "configs" / "bridge"
 
 
@@ -85,9 +88,18 @@ def ref_decode(data: bytes) -> dict:
     return out
 
 
-def sample_records() -> list[bytes]:
-    """The sample's train records, framed bytes read without any CRC logic of ours."""
-    raw, records, pos = TRAIN_SHARD.read_bytes(), [], 0
+def sha256(image: np.ndarray) -> str:
+    return hashlib.sha256(np.ascontiguousarray(image, dtype=np.uint8).tobytes()).hexdigest()
+
+
+def tfds_reference() -> dict:
+    return json.loads((TFDS_REFERENCE / "tfds_reference.json").read_text())["splits"]
+
+
+def sample_records(split: str = "train") -> list[bytes]:
+    """The sample's records of ``split``, framed bytes read without any CRC logic of ours."""
+    shard = SAMPLE / f"bridge_dataset-{split}.tfrecord-00000-of-00001"
+    raw, records, pos = shard.read_bytes(), [], 0
     while pos < len(raw):
         length = int.from_bytes(raw[pos : pos + 8], "little")
         records.append(raw[pos + 12 : pos + 12 + length])
@@ -248,18 +260,88 @@ def test_converted_sample_equals_tfrecord_values(raw_sample):
         assert episodes[e]["bridge/file_path"] == ref["episode_metadata/file_path"][0].decode()
         assert episodes[e]["bridge/episode_id"] == int(ref["episode_metadata/episode_id"][0])
         assert episodes[e]["bridge/record_index"] == e
-    for idx in (0, 37, 249):  # decoded images through LeRobotDataset equal PIL's decoding of the JPEGs
+    tfds = tfds_reference()["train"]
+    for idx in (0, 37, 249):  # images read through LeRobotDataset are the pixels TFDS decodes
         item = ds[idx]
         e, t = int(item["episode_index"]), int(item["frame_index"])
         for k in range(4):
-            jpeg = refs[e][f"steps/observation/image_{k}"][t]
-            expected = np.asarray(Image.open(BytesIO(jpeg)))
             got = (
                 (item[f"observation.images.image_{k}"].permute(1, 2, 0).numpy() * 255)
                 .round()
                 .astype(np.uint8)
             )
-            np.testing.assert_array_equal(got, expected)
+            assert sha256(got) == tfds[e]["image_sha256"][f"image_{k}"][t], (e, t, k)
+
+
+def stored_frames(root: Path) -> dict[tuple[int, int, str], np.ndarray]:
+    """Every image the converted dataset stores, PNG-decoded: (episode, frame, view) -> uint8 (H, W, 3)."""
+    import pyarrow.parquet as pq
+
+    out = {}
+    for path in sorted((root / "data").glob("*/*.parquet")):
+        table = pq.read_table(path).to_pydict()
+        views = [k for k in table if k.startswith("observation.images.")]
+        for row, (e, t) in enumerate(zip(table["episode_index"], table["frame_index"], strict=True)):
+            for key in views:
+                image = Image.open(BytesIO(table[key][row]["bytes"]))
+                out[(e, t, key.rsplit(".", 1)[-1])] = np.asarray(image)
+    return out
+
+
+def test_default_decoder_reproduces_tfds_pixels_on_every_frame(raw_sample):
+    out, _ = raw_sample
+    tfds = tfds_reference()["train"]
+    frames = stored_frames(out)
+    assert len(frames) == 25 * 10 * 4
+    for (e, t, view), image in frames.items():
+        assert image.shape == (64, 64, 3) and image.dtype == np.uint8
+        assert sha256(image) == tfds[e]["image_sha256"][view][t], (e, t, view)
+    whole = np.load(TFDS_REFERENCE / "train_ep000.npz")
+    for k in range(4):
+        np.testing.assert_array_equal(
+            np.stack([frames[(0, t, f"image_{k}")] for t in range(10)]), whole[f"image_{k}"]
+        )
+    episode0 = frames_of(load(out))[0]
+    np.testing.assert_array_equal(episode0["action"], whole["action"])
+    np.testing.assert_array_equal(episode0["state"], whole["state"])
+
+
+def test_decoders_on_the_val_split_tfds_identical_pil_not():
+    tfds = tfds_reference()["val"]
+    same = {"tfds": 0, "pil": 0}
+    for e, data in enumerate(sample_records("val")):
+        ref = ref_decode(data)
+        assert ref["steps/language_instruction"][0].decode() == tfds[e]["instruction"]
+        for view, hashes in tfds[e]["image_sha256"].items():
+            for t, expected in enumerate(hashes):
+                jpeg = ref[f"steps/observation/{view}"][t]
+                for decoder in same:
+                    same[decoder] += sha256(bridge.decode_jpeg(jpeg, decoder)) == expected
+                np.testing.assert_array_equal(
+                    bridge.decode_jpeg(jpeg, "pil"), np.asarray(Image.open(BytesIO(jpeg)))
+                )
+    # PIL agrees only on image_3, which is all black in the sample (25 episodes x 10 steps)
+    assert same == {"tfds": 1000, "pil": 250}
+
+
+def test_pil_decoder_is_an_option_and_is_recorded_for_resume(tmp_path):
+    records = sample_records()[:2]
+    raw = make_raw_dir(tmp_path / "raw", [records])
+    cfg = BridgeConvertConfig(
+        raw_dir=raw, output_dir=tmp_path / "out", cameras=["image_0"], jpeg_decoder="pil"
+    )
+    cfg.keep_parts = True
+    convert_rlds(cfg)
+    frames = stored_frames(tmp_path / "out")
+    for e, data in enumerate(records):
+        for t in range(8):  # bridge_orig: frame t shows step t + 1
+            jpeg = ref_decode(data)["steps/observation/image_0"][t + 1]
+            np.testing.assert_array_equal(frames[(e, t, "image_0")], np.asarray(Image.open(BytesIO(jpeg))))
+    shutil.rmtree(tmp_path / "out")
+    with pytest.raises(ValueError, match="other options"):  # parts decoded by PIL are not mixed with TFDS's
+        convert_rlds(BridgeConvertConfig(raw_dir=raw, output_dir=tmp_path / "out", cameras=["image_0"]))
+    with pytest.raises(ValueError, match="did you mean 'tfds'"):
+        BridgeConvertConfig(jpeg_decoder="tfsd")
 
 
 def test_converted_sample_feeds_the_tokenizer_episode_loader(raw_sample):
