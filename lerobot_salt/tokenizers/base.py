@@ -117,6 +117,30 @@ def get_tokenizer_class(name: str) -> type[ActionTokenizer]:
     return TOKENIZER_CLASSES[name]
 
 
+def split_config(raw: Any, where: str) -> tuple[type[ActionTokenizer], dict[str, Any]]:
+    """A tokenizer config JSON value -> (its class, the remaining fields).
+
+    Raises a one-line ValueError when it is not a JSON object with a registered string ``type``; ``where``
+    names the file or field in the message.
+    """
+    if not isinstance(raw, dict):
+        raise ValueError(
+            f"{where}: expected a JSON object with a 'type' entry ({', '.join(sorted(TOKENIZER_CLASSES))}) and "
+            f"the config fields, got a JSON {type(raw).__name__}"
+        )
+    raw = dict(raw)
+    if "type" not in raw:
+        raise ValueError(
+            f"{where}: no 'type' entry; add one of {sorted(TOKENIZER_CLASSES)} (got keys {sorted(raw)})"
+        )
+    type_name = raw.pop("type")
+    if not isinstance(type_name, str):
+        raise ValueError(
+            f"{where}: 'type' must be a string, one of {sorted(TOKENIZER_CLASSES)}; got {type_name!r}"
+        )
+    return get_tokenizer_class(type_name), raw
+
+
 class ActionTokenizer(nn.Module, abc.ABC):
     """Base class: normalization, the encode/decode contract, rate figures and Hub I/O."""
 

@@ -36,8 +36,8 @@ from lerobot.lerobot_types import EnvTransition, TransitionKey
 from lerobot.processor import ProcessorStep, ProcessorStepRegistry
 from lerobot.utils.constants import ACTION, ACTION_TOKEN_MASK, ACTION_TOKENS
 
-from lerobot_salt.tokenizers.base import ActionTokenizer, get_tokenizer_class
-from lerobot_salt.tokenizers.normalization import canonicalize, lerobot_stats
+from lerobot_salt.tokenizers.base import ActionTokenizer, split_config
+from lerobot_salt.tokenizers.normalization import GRIPPER_TOLERANCE, canonicalize, lerobot_stats
 
 logger = logging.getLogger(__name__)
 
@@ -70,13 +70,56 @@ def tokenizer_dataset_stats(
 
 def _build_tokenizer(config: dict[str, Any]) -> ActionTokenizer:
     """An (unfitted) tokenizer from its JSON config (``type`` + fields), as ``from_pretrained`` builds it."""
-    raw = dict(config)
-    if "type" not in raw:
-        raise ValueError(
-            f"tokenizer_config needs a 'type' entry (bin, fast, vqvae, salt), got keys {sorted(raw)}"
-        )
-    tok_cls = get_tokenizer_class(raw.pop("type"))
+    tok_cls, raw = split_config(config, "tokenizer_config")
     return tok_cls(draccus.decode(tok_cls.config_class, raw))
+
+
+def _frame_of(complementary_data: dict[str, Any] | None, row: int, step: int) -> str:
+    """``" (episode E, dataset index I + step)"`` from LeRobot's complementary data, when it has them."""
+    parts = []
+    for key, label in (("episode_index", "episode"), ("index", "dataset index")):
+        value = (complementary_data or {}).get(key)
+        if value is None:
+            continue
+        v = torch.as_tensor(value).reshape(-1)
+        if v.numel() == 0:
+            continue
+        i = int(v[row if v.numel() > row else 0])
+        parts.append(f"{label} {i + step}" if key == "index" else f"{label} {i}")
+    return f" ({', '.join(parts)})" if parts else ""
+
+
+def check_normalized_actions(
+    x: torch.Tensor, tokenizer: ActionTokenizer, complementary_data: dict[str, Any] | None = None
+) -> None:
+    """Raise on a NaN/inf, or an off-convention gripper, in a normalized chunk batch (B, T, D).
+
+    A gripper is off-convention when its raw value was outside the tokenizer's declared gripper range
+    (normalized beyond ``[-1, 1]`` by more than ``2 * GRIPPER_TOLERANCE``). The message names the batch row,
+    step and dim and, where ``complementary_data`` has them, the episode and dataset index.
+    """
+    finite = torch.isfinite(x)
+    if not bool(finite.all()):
+        b, t, d = (int(i) for i in (~finite).nonzero()[0])
+        raise ValueError(
+            f"action: non-finite value {x[b, t, d].item()} in batch row {b}, step {t}, dim {d}"
+            f"{_frame_of(complementary_data, b, t)}: NaN/inf actions are never clipped or thresholded; fix or "
+            "drop that frame of the dataset"
+        )
+    stats = tokenizer.stats
+    limit = 1.0 + 2.0 * GRIPPER_TOLERANCE
+    for g in stats.gripper_dims:
+        out = x[..., g].abs() > limit
+        if bool(out.any()):
+            b, t = (int(i) for i in out.nonzero()[0])
+            lo, hi = float(stats.q01[g]), float(stats.q99[g])
+            raw = (float(x[b, t, g]) + 1.0) * (hi - lo) / 2.0 + lo
+            raise ValueError(
+                f"action: gripper dim {g} = {raw:.6g} (raw; {float(x[b, t, g]):.6g} normalized) in batch row {b}, "
+                f"step {t}{_frame_of(complementary_data, b, t)} is outside the declared gripper range "
+                f"[{lo:g}, {hi:g}] ({lo:g} closed, {hi:g} open); convert the dataset's gripper to that convention "
+                "(a -1/+1 gripper: (g + 1) / 2, a 0/255 one: g / 255)"
+            )
 
 
 @ProcessorStepRegistry.register(name="salt_action_tokenizer")
@@ -127,7 +170,9 @@ class SaltActionTokenizerProcessorStep(ProcessorStep):
         action = new_transition.get(TransitionKey.ACTION)
         if action is None:  # inference: nothing to tokenize
             return new_transition
-        tokens, mask = self.tokenize(action)
+        tokens, mask = self.tokenize(
+            action, complementary_data=new_transition.get(TransitionKey.COMPLEMENTARY_DATA)
+        )
         complementary = dict(new_transition.get(TransitionKey.COMPLEMENTARY_DATA) or {})
         complementary[ACTION_TOKENS] = tokens
         complementary[ACTION_TOKEN_MASK] = mask
@@ -135,14 +180,23 @@ class SaltActionTokenizerProcessorStep(ProcessorStep):
         return new_transition
 
     @torch.no_grad()
-    def tokenize(self, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Normalized action chunk (B, T, D) or (T, D) -> (ids, mask), (B, W) or (W,), on the action's device."""
+    def tokenize(
+        self, action: torch.Tensor, complementary_data: dict[str, Any] | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Normalized action chunk (B, T, D) or (T, D) -> (ids, mask), (B, W) or (W,), on the action's device.
+
+        Raises:
+            ValueError: on a NaN/inf action or a gripper outside its declared range, before anything is
+                clipped or thresholded; the message names the batch row and step and, when
+                ``complementary_data`` holds LeRobot's ``episode_index`` / ``index``, the episode and frame.
+        """
         tok = self.tokenizer
         assert tok is not None
         if not isinstance(action, torch.Tensor):
             raise ValueError(f"action must be a torch.Tensor chunk (B, T, D), got {type(action).__name__}")
         single = action.ndim == 2
         x = action[None] if single else action  # (B, T, D)
+        check_normalized_actions(x, tok, complementary_data)
         x = canonicalize(x.float(), tuple(tok.config.gripper_dims))
         enc = tok.encode(x)
         ids, mask = enc.ids, enc.mask  # (B, L)

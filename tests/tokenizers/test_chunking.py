@@ -76,6 +76,8 @@ def test_collate_normalizes_every_chunk_with_the_one_function():
         q01=torch.tensor([0.0, -1.0, 0.0]), q99=torch.tensor([40.0, 100.0, 1.0]), gripper_dims=(2,)
     )
     eps = [Episode(7, _ramp(10), "a"), Episode(3, _ramp(17), "b")]
+    for e in eps:  # dim 2 is a gripper: raw {0, 1} (a ramp there is now refused as off-convention)
+        e.actions[:, 2] = np.arange(e.length) % 2
     batch = collate_episodes(eps, stats, 8)
     assert batch.chunks.shape == (2 + 3, 8, 3) and batch.chunks.dtype == torch.float32
     assert batch.episode_of_chunk.tolist() == [0, 0, 1, 1, 1]

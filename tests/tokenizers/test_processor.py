@@ -93,8 +93,13 @@ def test_pipeline_tokens_equal_direct_encode_of_the_tokenizers_normalization(nam
     ids, mask = padded(direct.ids, direct.mask, width)
     assert torch.equal(out[ACTION_TOKENS], ids) and torch.equal(out[ACTION_TOKEN_MASK], mask)
     assert out[ACTION_TOKENS].dtype == torch.long and out[ACTION_TOKEN_MASK].dtype == torch.bool
-    # Negative control: normalizing twice gives other tokens, so the equality above can fail.
-    twice = tok.encode(tok.normalize(tok.normalize(raw)))
+    # Negative control: normalizing twice gives other tokens, so the equality above can fail. (A twice-normalized
+    # gripper, -1 / +1, is refused as off-convention; put it back to raw {0, 1} to normalize the motion twice.)
+    once = tok.normalize(raw)
+    with pytest.raises(ValueError, match="gripper dim 6 = -1 .* outside the declared gripper range"):
+        tok.normalize(once)
+    once[..., 6] = (once[..., 6] + 1) / 2
+    twice = tok.encode(tok.normalize(once))
     assert not torch.equal(padded(twice.ids, twice.mask, width)[0], out[ACTION_TOKENS])
     check_normalizer_stats(tok, pipe.steps[0].stats)
 
