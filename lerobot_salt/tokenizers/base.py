@@ -14,12 +14,22 @@ a frozen sub-module is self-contained. Artifacts are a directory with ``tokenize
 config, including its ``type``), ``model.safetensors`` (the state dict) and a ``README.md`` model card;
 :meth:`from_pretrained` reads a local directory or a Hub repo id through the same code path.
 
+**Integrity.** ``save_pretrained`` records the sha256 of ``model.safetensors`` in the config
+(``"sha256": {"model.safetensors": "<hex>"}``); ``from_pretrained`` checks it before reading the weights and
+raises :class:`ArtifactCorruptedError` (``artifact corrupted: <file> sha256 mismatch ...``) on a flipped byte.
+Artifacts saved before the hash existed load as before (nothing to check); for every artifact the weights
+must parse, hold only finite values and carry valid statistics (finite, ``q99 >= q01``), or the load fails
+with the same error type naming the file. An argument that looks like a path (absolute, ``./``, ``../``,
+``~``, several ``/``, or a parent directory that exists) is never sent to the Hub: a missing one is
+``no such directory``.
+
 Axis letters: B batch, T chunk steps (8), D action dims (7), L token positions per chunk.
 """
 
 from __future__ import annotations
 
 import abc
+import hashlib
 import json
 import math
 import os
@@ -35,10 +45,75 @@ from safetensors.torch import load_file, save_file
 from torch import nn
 
 from lerobot_salt.atomic import atomic_directory
-from lerobot_salt.tokenizers.normalization import ActionStats, normalize_actions, unnormalize_actions
+from lerobot_salt.tokenizers.normalization import (
+    ActionStats,
+    check_stats,
+    normalize_actions,
+    unnormalize_actions,
+)
 
 CONFIG_NAME = "tokenizer_config.json"
 WEIGHTS_NAME = "model.safetensors"
+# Config entry that maps each weights/stats file to its sha256 (hex), written by save_pretrained.
+HASH_KEY = "sha256"
+
+
+class ArtifactCorruptedError(ValueError):
+    """A saved tokenizer's files do not match their recorded hash, do not parse, or hold unusable values."""
+
+
+def file_sha256(path: str | os.PathLike) -> str:
+    """Hex sha256 of a file's bytes."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def looks_like_local_path(name: str) -> bool:
+    """Whether ``name`` is meant as a local path rather than a Hub repo id (``name`` or ``owner/name``).
+
+    True when it is absolute, starts with ``~``, ``./`` or ``../`` (or is ``.`` / ``..``), holds a backslash
+    or more than one ``/``, or its parent directory exists locally (``outputs/tokk`` beside ``outputs/``).
+    """
+    if os.path.isabs(name) or name in (".", "..") or name.startswith(("~", "./", "../", ".\\", "..\\")):
+        return True
+    if "\\" in name or name.count("/") > 1 or (os.sep != "/" and os.sep in name):
+        return True
+    return "/" in name and Path(name).parent.is_dir()
+
+
+def resolve_artifact_dir(pretrained: str | os.PathLike, revision: str | None = None) -> Path:
+    """The local directory of a saved artifact: ``pretrained`` itself, or its Hub snapshot.
+
+    Raises:
+        FileNotFoundError: ``no such directory`` for a path-like argument that does not exist (never sent to
+            the Hub), or a Hub id that could not be fetched (with the Hub's reason).
+        NotADirectoryError: when ``pretrained`` is a file.
+    """
+    name = os.fspath(pretrained)
+    path = Path(name).expanduser()
+    if path.is_dir():
+        return path
+    if path.exists():
+        raise NotADirectoryError(
+            f"{name} is a file; pass the directory save_pretrained wrote ({CONFIG_NAME} inside)"
+        )
+    if isinstance(pretrained, os.PathLike) or looks_like_local_path(name):
+        raise FileNotFoundError(
+            f"no such directory: {name} ({path.absolute()}); pass the directory save_pretrained wrote (it holds "
+            f"{CONFIG_NAME}) or a Hub repo id 'owner/name' (a path-like argument is never looked up on the Hub)"
+        )
+    try:
+        return Path(snapshot_download(repo_id=name, revision=revision))
+    except Exception as e:
+        raise FileNotFoundError(
+            f"{name!r} is not a local directory, and the Hub repo {name!r} could not be fetched "
+            f"({type(e).__name__}: {e})"
+        ) from e
+
+
 # Every file save_pretrained writes: what a later save may replace in that directory.
 ARTIFACT_FILES = (CONFIG_NAME, WEIGHTS_NAME, "README.md")
 
@@ -139,6 +214,32 @@ def split_config(raw: Any, where: str) -> tuple[type[ActionTokenizer], dict[str,
             f"{where}: 'type' must be a string, one of {sorted(TOKENIZER_CLASSES)}; got {type_name!r}"
         )
     return get_tokenizer_class(type_name), raw
+
+
+def _check_hashes(directory: Path, hashes: Any) -> None:
+    """Compare each file's sha256 with the one the config records (None: an artifact from before hashes)."""
+    if hashes is None:
+        return
+    if not isinstance(hashes, dict):
+        raise ArtifactCorruptedError(
+            f"artifact corrupted: {directory / CONFIG_NAME}: {HASH_KEY!r} must map file names to sha256 hex"
+        )
+    for name, recorded in hashes.items():
+        if not isinstance(name, str) or Path(name).name != name or name in (".", ".."):
+            raise ArtifactCorruptedError(
+                f"artifact corrupted: {directory / CONFIG_NAME}: {HASH_KEY!r} names {name!r}, not a file name"
+            )
+        file = directory / name
+        if not file.is_file():
+            raise ArtifactCorruptedError(
+                f"artifact corrupted: {file} is missing ({CONFIG_NAME} records its sha256)"
+            )
+        actual = file_sha256(file)
+        if actual != recorded:
+            raise ArtifactCorruptedError(
+                f"artifact corrupted: {file} sha256 mismatch ({CONFIG_NAME} records {recorded}, the file has "
+                f"{actual}); save the tokenizer again or download a fresh copy"
+            )
 
 
 class ActionTokenizer(nn.Module, abc.ABC):
@@ -251,10 +352,11 @@ class ActionTokenizer(nn.Module, abc.ABC):
         )
 
     def _write(self, directory: Path) -> None:
-        """Write config, weights and card into an existing, empty directory."""
-        (directory / CONFIG_NAME).write_text(json.dumps(self.config_dict(), indent=2))
+        """Write weights, config (with the weights' sha256) and card into an existing, empty directory."""
         state = {k: v.detach().cpu().contiguous() for k, v in self.state_dict().items()}
         save_file(state, str(directory / WEIGHTS_NAME))
+        config = {**self.config_dict(), HASH_KEY: {WEIGHTS_NAME: file_sha256(directory / WEIGHTS_NAME)}}
+        (directory / CONFIG_NAME).write_text(json.dumps(config, indent=2))
         ModelCard(self.model_card()).save(directory / "README.md")
 
     def save_pretrained(self, save_directory: str | os.PathLike) -> Path:
@@ -279,23 +381,66 @@ class ActionTokenizer(nn.Module, abc.ABC):
         """Load any saved tokenizer from a local directory or a Hub repo id (``user/repo``).
 
         Called on the base class it dispatches on the saved ``type``; on a subclass it also checks it.
+
+        Raises:
+            FileNotFoundError: no such directory / Hub repo, or no config or weights in it.
+            ValueError: a config that is not a JSON object with a registered ``type``.
+            ArtifactCorruptedError: a sha256 mismatch, weights that do not parse or hold NaN/inf, invalid
+                statistics (see the module docstring).
         """
-        path = Path(pretrained)
-        if not path.is_dir():
-            path = Path(snapshot_download(repo_id=str(pretrained), revision=revision))
-        cfg_file = path / CONFIG_NAME
+        path = resolve_artifact_dir(pretrained, revision)
+        cfg_file, weights = path / CONFIG_NAME, path / WEIGHTS_NAME
         if not cfg_file.is_file():
             raise FileNotFoundError(f"{pretrained}: no {CONFIG_NAME}; is this a lerobot-salt tokenizer?")
-        raw = json.loads(cfg_file.read_text())
-        raw.update(config_overrides)
-        type_name = raw.pop("type")
-        tok_cls = get_tokenizer_class(type_name)
+        try:
+            raw = json.loads(cfg_file.read_text())
+        except ValueError as e:  # JSONDecodeError and UnicodeDecodeError
+            raise ArtifactCorruptedError(f"artifact corrupted: {cfg_file} is not valid JSON ({e})") from e
+        hashes = raw.pop(HASH_KEY, None) if isinstance(raw, dict) else None
+        if isinstance(raw, dict):
+            raw.update(config_overrides)
+        tok_cls, fields = split_config(raw, str(cfg_file))
         if cls is not ActionTokenizer and not issubclass(tok_cls, cls):
-            raise TypeError(f"{pretrained} holds a {type_name!r} tokenizer, not a {cls.__name__}")
-        config = draccus.decode(tok_cls.config_class, raw)
+            raise TypeError(f"{pretrained} holds a {raw['type']!r} tokenizer, not a {cls.__name__}")
+        if not weights.is_file():
+            raise FileNotFoundError(f"{pretrained}: no {WEIGHTS_NAME} beside {CONFIG_NAME}")
+        _check_hashes(path, hashes)
+        config = draccus.decode(tok_cls.config_class, fields)
+        try:
+            state = load_file(str(weights))
+        except Exception as e:  # safetensors' SafetensorError is not an OSError / ValueError
+            raise ArtifactCorruptedError(f"artifact corrupted: {weights} does not parse ({e})") from e
+        for key, value in state.items():
+            if value.is_floating_point() and not bool(torch.isfinite(value).all()):
+                raise ArtifactCorruptedError(
+                    f"artifact corrupted: {weights}: tensor {key!r} holds NaN/inf values"
+                )
         tok = tok_cls(config)
-        tok.load_state_dict(load_file(str(path / WEIGHTS_NAME)), strict=True)
+        try:
+            tok.load_state_dict(state, strict=True)
+        except (ValueError, RuntimeError) as e:
+            raise ArtifactCorruptedError(f"artifact corrupted: {weights}: {e}") from e
         return tok.eval()
+
+    def _load_from_state_dict(
+        self, state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys, error_msgs
+    ):
+        super()._load_from_state_dict(
+            state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys, error_msgs
+        )
+        # Whatever the route (from_pretrained, a processor step, a policy holding the tokenizer), loaded
+        # statistics must be usable: NaN or q99 < q01 would decode to NaN actions flagged valid.
+        if (prefix + "stats_q01" in state_dict or prefix + "stats_q99" in state_dict) and not (
+            self.stats_q01.is_meta or self.stats_q99.is_meta
+        ):
+            try:
+                check_stats(
+                    self.stats_q01.detach().cpu(),
+                    self.stats_q99.detach().cpu(),
+                    tuple(self.config.gripper_dims),
+                )
+            except ValueError as e:
+                raise ValueError(f"loaded tokenizer state ({prefix}stats_q01 / stats_q99): {e}") from e
 
     def push_to_hub(
         self,

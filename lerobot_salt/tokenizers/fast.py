@@ -219,7 +219,14 @@ class FastTokenizer(ActionTokenizer):
         )
         if key in state_dict:
             raw = bytes(self.bpe_json.cpu().numpy().tobytes())
-            self._set_bpe(Tokenizer.from_str(raw.decode("utf-8")) if raw else None)
+            try:
+                bpe = Tokenizer.from_str(raw.decode("utf-8")) if raw else None
+            except Exception as e:  # UnicodeDecodeError, or the tokenizers library's parse error
+                raise ValueError(
+                    f"FAST state {key!r} ({len(raw)} bytes) is not a valid BPE vocabulary, the artifact is "
+                    f"corrupted ({type(e).__name__}: {e})"
+                ) from e
+            self._set_bpe(bpe)
             self.config.scale = float(self.fitted_scale)
 
     # ----------------------------------------------------------------- rate figures
