@@ -39,6 +39,7 @@ from pathlib import Path
 from typing import Any, ClassVar, NamedTuple
 
 import draccus
+import numpy as np
 import torch
 from huggingface_hub import HfApi, ModelCard, snapshot_download
 from safetensors.torch import load_file, save_file
@@ -309,7 +310,10 @@ class ActionTokenizer(nn.Module, abc.ABC):
 
     @abc.abstractmethod
     def decode(self, ids: torch.Tensor, mask: torch.Tensor | None = None) -> Decoded:
-        """Ids (B, L) [with mask] -> normalized chunks (B, T, D) and a validity flag per chunk."""
+        """Ids (B, L) [with mask] -> normalized chunks (B, T, D) and a validity flag per chunk.
+
+        Every implementation first passes ``ids`` through :meth:`as_id_tensor` (integer dtype or TypeError).
+        """
 
     def check_chunks(self, actions: torch.Tensor) -> None:
         """Raise a specific error when ``actions`` is not a finite (B, T, D) batch for this tokenizer."""
@@ -325,8 +329,32 @@ class ActionTokenizer(nn.Module, abc.ABC):
             b, s, k = (int(i) for i in (~finite).nonzero()[0])
             raise ValueError(f"non-finite action in chunk {b}, step {s}, dim {k}: {actions[b, s, k].item()}")
 
+    @staticmethod
+    def as_id_tensor(ids: torch.Tensor | np.ndarray | list[int], name: str = "token ids") -> torch.Tensor:
+        """The one rule for ids given to ``decode`` (and FAST's sequence helpers): an integer dtype.
+
+        A tensor is returned as is; a numpy array or (nested) list is converted (an empty list gives int64).
+
+        Raises:
+            TypeError: on a float, bool or complex dtype: a float id such as 3.7 is never truncated to 3.
+        """
+        if not isinstance(ids, torch.Tensor):
+            arr = np.asarray(ids)
+            if arr.size == 0 and not isinstance(ids, np.ndarray):
+                arr = arr.astype(np.int64)  # [] parses as float64
+            if arr.dtype == object:
+                raise TypeError(f"{name} must be an integer array, got a ragged or mixed sequence")
+            ids = torch.as_tensor(arr)
+        if ids.dtype == torch.bool or ids.is_floating_point() or ids.is_complex():
+            raise TypeError(
+                f"{name} must have an integer dtype, got {ids.dtype}: ids are indices into the vocabulary; cast "
+                "with .long() only if the values are whole numbers (a float id is not rounded or truncated)"
+            )
+        return ids
+
     def check_ids(self, ids: torch.Tensor) -> None:
-        """Raise when ``ids`` holds values outside [0, vocab_size)."""
+        """Raise when ``ids`` is not integer (TypeError) or holds values outside [0, vocab_size) (ValueError)."""
+        ids = self.as_id_tensor(ids)
         if ids.numel() and (int(ids.min()) < 0 or int(ids.max()) >= self.vocab_size):
             raise ValueError(
                 f"token ids out of range: min {int(ids.min())}, max {int(ids.max())}, vocab_size {self.vocab_size}"

@@ -167,7 +167,7 @@ class BinTokenizer(ActionTokenizer):
         k = self.config.n_bins
         x = canonicalize(actions.double(), tuple(self.config.gripper_dims))  # (B, T, D)
         ids = torch.floor((x + 1.0) * (k / 2.0)).clamp_(0, k - 1).long()  # (B, T, D)
-        ids = ids.reshape(actions.shape[0], -1)  # (B, T * D)
+        ids = ids.reshape(actions.shape[0], self.config.chunk_size * self.config.action_dim)  # (B, T * D)
         return TokenIds(ids=ids, mask=torch.ones_like(ids, dtype=torch.bool))
 
     def decode(self, ids: torch.Tensor, mask: torch.Tensor | None = None) -> Decoded:
@@ -178,7 +178,7 @@ class BinTokenizer(ActionTokenizer):
         positions filled with the bin just above zero, extra ids dropped.
         """
         t, d, k = self.config.chunk_size, self.config.action_dim, self.config.n_bins
-        compact, n_real = compact_ids(ids, mask, t * d, fill=k // 2)  # (B, T * D)
+        compact, n_real = compact_ids(self.as_id_tensor(ids), mask, t * d, fill=k // 2)  # (B, T * D)
         in_range = ((compact >= 0) & (compact < k)).all(dim=1)  # (B,)
         valid = (n_real == t * d) & in_range
         centers = self.bin_centers.to(compact.device)

@@ -77,7 +77,9 @@ def dct_coefficients(chunks: np.ndarray) -> np.ndarray:
         (B, T * D) float64 coefficients, index ``f * D + d`` for frequency f of dim d.
     """
     c = dct(np.asarray(chunks, dtype=np.float64), type=2, norm="ortho", axis=1)  # (B, T, D), axis 1 = freq
-    return c.reshape(c.shape[0], -1)  # (B, T * D): row-major over (f, d) is frequency-major
+    return c.reshape(
+        c.shape[0], c.shape[1] * c.shape[2]
+    )  # (B, T * D): row-major over (f, d) is frequency-major
 
 
 def inverse_dct(coefficients: np.ndarray, chunk_size: int, action_dim: int) -> np.ndarray:
@@ -272,13 +274,13 @@ class FastTokenizer(ActionTokenizer):
 
     def count_symbols(self, ids: torch.Tensor | list[int]) -> int:
         """Coefficients spelled by a 1-D id sequence; raises ValueError on an out-of-range id."""
-        ids = torch.as_tensor(ids, dtype=torch.long).reshape(-1).cpu()
+        ids = self.as_id_tensor(ids).long().reshape(-1).cpu()
         self.check_ids(ids)
         return int(self.token_symbol_counts[ids].sum())
 
     def is_complete(self, ids: torch.Tensor | list[int]) -> bool:
         """True when a 1-D id sequence is in range and spells exactly T * D coefficients (decodes validly)."""
-        ids = torch.as_tensor(ids, dtype=torch.long).reshape(-1).cpu()
+        ids = self.as_id_tensor(ids).long().reshape(-1).cpu()
         if ids.numel() and (int(ids.min()) < 0 or int(ids.max()) >= self.vocab_size):
             return False
         return self.count_symbols(ids) == self.config.chunk_size * self.config.action_dim
@@ -289,7 +291,7 @@ class FastTokenizer(ActionTokenizer):
         Raises:
             ValueError: on an id outside [0, vocab_size).
         """
-        ids = torch.as_tensor(ids, dtype=torch.long).reshape(-1).cpu()
+        ids = self.as_id_tensor(ids).long().reshape(-1).cpu()
         self.check_ids(ids)
         return _from_string(self._require_fitted().decode(ids.tolist())) + int(self.coeff_min)
 
@@ -439,7 +441,7 @@ class FastTokenizer(ActionTokenizer):
         """
         bpe = self._require_fitted()
         k = self.config.chunk_size * self.config.action_dim
-        ids = torch.as_tensor(ids)
+        ids = self.as_id_tensor(ids)
         if ids.ndim != 2:
             raise ValueError(f"expected token ids of shape (B, L), got {tuple(ids.shape)}")
         if mask is not None and tuple(mask.shape) != tuple(ids.shape):

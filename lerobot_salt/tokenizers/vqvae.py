@@ -15,7 +15,8 @@ within ``[-1, 1]`` (gripper dims in ``{-1, +1}``) and ``valid[b]`` says whether 
 sequence: exactly G real tokens (all of them when no mask is given), each in ``[0, K)``. Rows that are not
 well-formed are decoded from their ids clamped into range (missing positions read as code 0) and flagged
 ``valid=False``, so a policy can reject them instead of executing silent zeros. Only a malformed *tensor*
-(not 2-D, not integer, mask of another shape) raises.
+raises: not integer (TypeError, the base class's rule for every tokenizer), not 2-D or a mask of another
+shape (ValueError).
 
 Axis letters: B batch, T chunk steps (8), D action dims (7), G residual groups (7), K codes per group (256).
 """
@@ -200,6 +201,9 @@ class VQVAETokenizer(ActionTokenizer):
     def encode(self, actions: torch.Tensor) -> TokenIds:
         """Normalized chunks (B, T, D) -> ids (B, G) in [0, K), mask all True. Never updates the codebooks."""
         self.check_chunks(actions)
+        if actions.shape[0] == 0:  # an empty batch encodes to no rows (the RVQ refuses empty input)
+            ids = torch.zeros(0, self.config.num_quantizers, dtype=torch.long, device=actions.device)
+            return TokenIds(ids=ids, mask=torch.ones_like(ids, dtype=torch.bool))
         ids = self.rvq.encode_indices(self._encode(actions))  # (B, G)
         return TokenIds(ids=ids, mask=torch.ones_like(ids, dtype=torch.bool))
 
@@ -211,7 +215,8 @@ class VQVAETokenizer(ActionTokenizer):
         [0, K). Real tokens are read in order; see the module docstring for how invalid rows are decoded.
         """
         g, k = self.config.num_quantizers, self.config.codebook_size
-        if ids.ndim != 2 or ids.dtype.is_floating_point or ids.dtype == torch.bool:
+        ids = self.as_id_tensor(ids)
+        if ids.ndim != 2:
             raise ValueError(f"expected integer ids of shape (B, {g}), got {ids.dtype} {tuple(ids.shape)}")
         if mask is None:
             mask = torch.ones_like(ids, dtype=torch.bool)

@@ -211,8 +211,11 @@ def test_decode_flags_malformed_rows_and_rejects_malformed_tensors():
     assert dec.valid.tolist() == [True, False, False]
     assert tok.decode(torch.tensor([[0, 1]])).valid.tolist() == [False]  # too short
     assert tok.decode(torch.tensor([[0, 1, 2, 3]])).valid.tolist() == [False]  # too long
-    with pytest.raises(ValueError, match="integer ids"):
+    # The base class's rule for every tokenizer (tests/tokenizers/test_ids.py).
+    with pytest.raises(TypeError, match="integer dtype"):
         tok.decode(torch.zeros(2, G))
+    with pytest.raises(ValueError, match="integer ids of shape"):
+        tok.decode(torch.zeros(2, G, 1, dtype=torch.long))
     with pytest.raises(ValueError, match="mask shape"):
         tok.decode(torch.zeros(2, G, dtype=torch.long), torch.ones(2, G + 1, dtype=torch.bool))
 
