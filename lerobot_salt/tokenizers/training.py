@@ -18,8 +18,8 @@ Checkpoints (written atomically: a ``.partial`` directory renamed into place, th
     output_dir/checkpoints/
     ├── 000500/
     │   ├── model.safetensors      # objective: trainable params + buffers (codebooks, EMA state, stats)
-    │   ├── optimizer.pt           # optimizer state_dict
-    │   ├── rng_state.pt           # python / numpy / torch (+ cuda) RNG states
+    │   ├── optimizer.safetensors  # optimizer state_dict: tensors + JSON metadata (no pickle)
+    │   ├── rng_state.json         # python / numpy / torch (+ cuda) RNG states
     │   ├── training_state.json    # {"step": 500, "history": {...}}
     │   └── train_config.json      # the run's config
     └── last -> 000500             # moved only once a checkpoint is complete
@@ -46,11 +46,12 @@ from typing import Any
 import draccus
 import numpy as np
 import torch
+from safetensors import SafetensorError, safe_open
 from safetensors.torch import load_file, save_file
 from torch import nn
 from tqdm import tqdm
 
-from lerobot_salt.atomic import atomic_write_json
+from lerobot_salt.atomic import atomic_write_json, chmod_like_umask
 from lerobot_salt.tokenizers.base import CONFIG_NAME, ActionTokenizer, TokenizerConfig, get_tokenizer_class
 from lerobot_salt.tokenizers.chunking import (
     Episode,
@@ -69,6 +70,8 @@ CHECKPOINTS_DIR = "checkpoints"
 LAST_LINK = "last"
 TOKENIZER_DIR = "tokenizer"
 METRICS_FILE = "metrics.json"
+OPTIMIZER_FILE = "optimizer.safetensors"
+RNG_FILE = "rng_state.json"
 
 
 # ================================================================================================ configs
@@ -323,19 +326,66 @@ def load_trainable_state_dict(module: nn.Module, state: dict[str, torch.Tensor],
         )
 
 
-def _rng_state() -> dict[str, Any]:
-    state = {"python": random.getstate(), "numpy": np.random.get_state(), "torch": torch.get_rng_state()}
+# Optimizer and RNG state are stored without pickle (a pickle can run code when loaded): the optimizer's
+# tensors in safetensors with its param_groups and non-tensor entries as JSON in the header metadata, the RNG
+# states as JSON lists of integers. Both round-trip bit for bit.
+def save_optimizer_state(optimizer: torch.optim.Optimizer, path: Path) -> None:
+    """``optimizer.state_dict()`` as one safetensors file (tensors) with JSON metadata (everything else)."""
+    state = optimizer.state_dict()
+    tensors, scalars = {}, {}
+    for pid, entry in state["state"].items():
+        for name, value in entry.items():
+            if isinstance(value, torch.Tensor):
+                tensors[f"{pid}.{name}"] = value.detach().cpu().contiguous()
+            else:
+                scalars[f"{pid}.{name}"] = value
+    meta = {"param_groups": json.dumps(state["param_groups"]), "scalars": json.dumps(scalars)}
+    save_file(tensors, str(path), metadata=meta)
+
+
+def load_optimizer_state(optimizer: torch.optim.Optimizer, path: Path) -> None:
+    """Inverse of :func:`save_optimizer_state` (tuples in param_groups, e.g. AdamW's betas, restored)."""
+    try:
+        with safe_open(str(path), framework="pt") as f:
+            meta = f.metadata() or {}
+            tensors = {k: f.get_tensor(k) for k in f.keys()}  # noqa: SIM118  (safe_open is not iterable)
+        groups, scalars = json.loads(meta["param_groups"]), json.loads(meta["scalars"])
+    except (OSError, KeyError, ValueError, SafetensorError) as e:
+        raise ValueError(f"{path}: not a readable optimizer checkpoint ({type(e).__name__}: {e})") from e
+    state: dict[int, dict[str, Any]] = {}
+    for key, value in [*tensors.items(), *scalars.items()]:
+        pid, name = key.split(".", 1)
+        state.setdefault(int(pid), {})[name] = value
+    for saved, current in zip(groups, optimizer.param_groups, strict=False):
+        for k, v in saved.items():
+            if isinstance(current.get(k), tuple) and isinstance(v, list):
+                saved[k] = tuple(v)
+    optimizer.load_state_dict({"state": state, "param_groups": groups})
+
+
+def rng_state() -> dict[str, Any]:
+    """Python, numpy, torch (and CUDA) RNG states as plain JSON values."""
+    version, internal, gauss = random.getstate()
+    name, key, pos, has_gauss, cached = np.random.get_state()
+    state = {
+        "python": [version, list(internal), gauss],
+        "numpy": [name, key.tolist(), int(pos), int(has_gauss), float(cached)],
+        "torch": torch.get_rng_state().tolist(),
+    }
     if torch.cuda.is_available():
-        state["cuda"] = torch.cuda.get_rng_state_all()
+        state["cuda"] = [s.tolist() for s in torch.cuda.get_rng_state_all()]
     return state
 
 
-def _set_rng_state(state: dict[str, Any]) -> None:
-    random.setstate(state["python"])
-    np.random.set_state(state["numpy"])
-    torch.set_rng_state(state["torch"])
+def set_rng_state(state: dict[str, Any]) -> None:
+    """Inverse of :func:`rng_state`."""
+    version, internal, gauss = state["python"]
+    random.setstate((version, tuple(internal), gauss))
+    name, key, pos, has_gauss, cached = state["numpy"]
+    np.random.set_state((name, np.asarray(key, dtype=np.uint32), pos, has_gauss, cached))
+    torch.set_rng_state(torch.tensor(state["torch"], dtype=torch.uint8))
     if "cuda" in state and torch.cuda.is_available():
-        torch.cuda.set_rng_state_all(state["cuda"])
+        torch.cuda.set_rng_state_all([torch.tensor(s, dtype=torch.uint8) for s in state["cuda"]])
 
 
 def _config_json(cfg: TrainTokenizerConfig) -> dict:
@@ -357,10 +407,12 @@ def save_checkpoint(
     tmp = Path(tempfile.mkdtemp(prefix=f".{name}.partial-", dir=root))
     try:
         save_file(trainable_state_dict(objective), str(tmp / "model.safetensors"))
-        torch.save(optimizer.state_dict(), tmp / "optimizer.pt")
-        torch.save(_rng_state(), tmp / "rng_state.pt")
+        save_optimizer_state(optimizer, tmp / OPTIMIZER_FILE)
+        (tmp / RNG_FILE).write_text(json.dumps(rng_state()))
         (tmp / "training_state.json").write_text(json.dumps({"step": step, "history": history}))
         (tmp / "train_config.json").write_text(json.dumps(_config_json(cfg), indent=2))
+        for path in [tmp, *tmp.iterdir()]:  # mkdtemp and safetensors' own temp file give 0700 / 0600
+            chmod_like_umask(path)
         final = root / name
         if final.exists():
             shutil.rmtree(final)
@@ -392,9 +444,18 @@ def load_checkpoint(
             raise ValueError(
                 f"cannot resume {ckpt}: --{key} differs from the checkpoint's (saved, now): {diff}"
             )
+    if not (ckpt / OPTIMIZER_FILE).is_file() and (ckpt / "optimizer.pt").exists():
+        raise ValueError(
+            f"cannot resume {ckpt}: its optimizer.pt / rng_state.pt are pickles (an older lerobot-salt), which "
+            "are never loaded because unpickling can run code; start a new run in another --output_dir"
+        )
     load_trainable_state_dict(objective, load_file(str(ckpt / "model.safetensors")), ckpt)
-    optimizer.load_state_dict(torch.load(ckpt / "optimizer.pt", weights_only=False))
-    _set_rng_state(torch.load(ckpt / "rng_state.pt", weights_only=False))
+    load_optimizer_state(optimizer, ckpt / OPTIMIZER_FILE)
+    try:
+        rng = json.loads((ckpt / RNG_FILE).read_text())
+    except (OSError, UnicodeDecodeError, ValueError) as e:
+        raise ValueError(f"{ckpt / RNG_FILE}: not a readable RNG state ({type(e).__name__}: {e})") from e
+    set_rng_state(rng)
     state = json.loads((ckpt / "training_state.json").read_text())
     return int(state["step"]), state["history"]
 

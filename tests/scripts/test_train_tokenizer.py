@@ -109,8 +109,8 @@ def test_cli_trains_a_vqvae_and_writes_every_artifact(dataset_root, tmp_path, mo
     assert (out / "checkpoints" / "last").resolve().name == "000006"
     assert sorted(p.name for p in (out / "checkpoints" / "000006").iterdir()) == [
         "model.safetensors",
-        "optimizer.pt",
-        "rng_state.pt",
+        "optimizer.safetensors",
+        "rng_state.json",
         "train_config.json",
         "training_state.json",
     ]
@@ -128,10 +128,10 @@ def test_resume_is_exact(dataset_root, straight_run, tmp_path):
     assert_same_state(checkpoint_state(out, 4), checkpoint_state(straight_run, 4))
     run(tiny_cfg(dataset_root, out, steps=8, resume=True))
     assert_same_state(checkpoint_state(out, 8), checkpoint_state(straight_run, 8))
-    opt_a = torch.load(out / "checkpoints/000008/optimizer.pt", weights_only=False)
-    opt_b = torch.load(straight_run / "checkpoints/000008/optimizer.pt", weights_only=False)
-    for k, s in opt_b["state"].items():
-        assert all(torch.equal(s[n], opt_a["state"][k][n]) for n in s)
+    opt_a = load_file(str(out / "checkpoints/000008/optimizer.safetensors"))
+    opt_b = load_file(str(straight_run / "checkpoints/000008/optimizer.safetensors"))
+    assert {k.split(".")[1] for k in opt_b} == {"step", "exp_avg", "exp_avg_sq"}  # AdamW's state, every param
+    assert_same_state(opt_a, opt_b)
     a = ActionTokenizer.from_pretrained(out / "tokenizer").state_dict()
     assert_same_state(a, ActionTokenizer.from_pretrained(straight_run / "tokenizer").state_dict())
     # 8 steps of 4 episodes over 18 train episodes cross an epoch boundary and re-seed dead codes, so this
@@ -144,17 +144,17 @@ def test_resume_is_exact(dataset_root, straight_run, tmp_path):
 
 def test_crash_during_save_keeps_last_complete_checkpoint(dataset_root, straight_run, tmp_path, monkeypatch):
     out = tmp_path / "crashed"
-    real_save = torch.save
+    real_save = training.save_optimizer_state
 
-    def crashing_save(obj, path, *a, **k):
-        if "000008" in str(path) and Path(path).name == "optimizer.pt":
+    def crashing_save(optimizer, path):
+        if "000008" in str(path):
             raise RuntimeError("simulated crash while writing the step-8 checkpoint")
-        return real_save(obj, path, *a, **k)
+        return real_save(optimizer, path)
 
-    monkeypatch.setattr(torch, "save", crashing_save)
+    monkeypatch.setattr(training, "save_optimizer_state", crashing_save)
     with pytest.raises(RuntimeError, match="simulated crash"):
         run(tiny_cfg(dataset_root, out, steps=8))
-    monkeypatch.setattr(torch, "save", real_save)
+    monkeypatch.setattr(training, "save_optimizer_state", real_save)
     ckpts = out / "checkpoints"
     assert (ckpts / "last").resolve().name == "000004"
     assert sorted(p.name for p in ckpts.iterdir()) == ["000004", "last"]
@@ -188,6 +188,61 @@ def test_a_fitted_artifact_is_never_overwritten_without_overwrite(dataset_root, 
     (out / "checkpoints").mkdir()
     with pytest.raises(FileExistsError, match="--overwrite=true never replaces checkpoints"):
         cli(monkeypatch, *data, "--tokenizer.type=bin", "--overwrite=true")
+
+
+class CodeOnLoad:
+    """A pickle payload: unpickling it runs ``exec``, which writes the sentinel file."""
+
+    def __init__(self, sentinel: Path):
+        self.sentinel = sentinel
+
+    def __reduce__(self):
+        return (exec, (f"open({str(self.sentinel)!r}, 'w').write('ran')",))
+
+
+PICKLED = {  # checkpoint files replaced by a pickle -> the refusal
+    "legacy": (["optimizer.pt", "rng_state.pt"], "are pickles .* never loaded"),  # an older lerobot-salt's
+    "optimizer": (["optimizer.safetensors"], "not a readable optimizer checkpoint"),
+    "rng": (["rng_state.json"], "not a readable RNG state"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(PICKLED))
+def test_resume_never_unpickles_a_checkpoint(dataset_root, tmp_path, case):
+    out = tmp_path / "run"
+    run(tiny_cfg(dataset_root, out, steps=4))
+    ckpt, sentinel = out / "checkpoints" / "000004", tmp_path / "payload_ran"
+    names, match = PICKLED[case]
+    if case == "legacy":
+        (ckpt / "optimizer.safetensors").unlink()
+        (ckpt / "rng_state.json").unlink()
+    for name in names:
+        torch.save({"state": CodeOnLoad(sentinel)}, ckpt / name)
+    with pytest.raises(ValueError, match=match):
+        run(tiny_cfg(dataset_root, out, steps=6, resume=True))
+    assert not sentinel.exists()  # the payload never ran
+
+
+def test_rng_state_round_trips_exactly_through_json():
+    import random
+
+    import numpy as np
+
+    torch.manual_seed(3), np.random.seed(4), random.seed(5)
+    saved = json.loads(json.dumps(training.rng_state()))
+    expected = (torch.rand(5), np.random.rand(5), [random.random() for _ in range(5)], np.random.randn(3))
+    torch.manual_seed(0), np.random.seed(0), random.seed(0)
+    training.set_rng_state(saved)
+    got = (torch.rand(5), np.random.rand(5), [random.random() for _ in range(5)], np.random.randn(3))
+    assert torch.equal(got[0], expected[0]) and np.array_equal(got[1], expected[1]) and got[2] == expected[2]
+    assert np.array_equal(got[3], expected[3])
+
+
+def test_no_module_loads_pickles_with_weights_only_false():
+    repo_sources = [*REPO.glob("lerobot_salt/**/*.py"), *REPO.glob("benchmarks/**/*.py")]
+    assert repo_sources
+    unsafe = "weights_only=" + "False"
+    assert [str(p) for p in repo_sources if unsafe in p.read_text()] == []
 
 
 def test_resume_without_checkpoint_fails(dataset_root, tmp_path):
