@@ -71,6 +71,11 @@ LAST_LINK = "last"
 TOKENIZER_DIR = "tokenizer"
 METRICS_FILE = "metrics.json"
 OPTIMIZER_FILE = "optimizer.safetensors"
+# Options that change the batches or the updates: a resume must keep them (besides --dataset and --tokenizer)
+# to stay bit-exact. --steps may grow; the logging, eval, save and Hub options may change.
+EXACT_RESUME_FIELDS = (
+    "seed", "batch_size", "lr", "warmup_steps", "lr_decay_steps", "min_lr_ratio", "weight_decay", "grad_clip_norm",
+)  # fmt: skip
 RNG_FILE = "rng_state.json"
 
 
@@ -129,7 +134,9 @@ class TrainTokenizerConfig:
     eval_freq: int = 500
     # Checkpoint every this many steps (the last step is always checkpointed; 0: only the last).
     save_freq: int = 1000
-    # Continue from output_dir/checkpoints/last (same dataset and tokenizer config required).
+    # Continue from output_dir/checkpoints/last. The dataset, the tokenizer config, --seed, --batch_size and
+    # the optimizer / lr-schedule options must be the checkpoint's (refused otherwise, naming the field), so
+    # that the resumed run is bit-exact; --steps may grow.
     resume: bool = False
     # Replace the fitted artifact (tokenizer/, metrics.json, training_curves.png) an earlier run left in
     # output_dir; without it such a directory is refused. Checkpoints are never replaced: continue them with
@@ -444,6 +451,13 @@ def load_checkpoint(
             raise ValueError(
                 f"cannot resume {ckpt}: --{key} differs from the checkpoint's (saved, now): {diff}"
             )
+    changed = {k: (saved.get(k), current[k]) for k in EXACT_RESUME_FIELDS if saved.get(k) != current[k]}
+    if changed:
+        raise ValueError(
+            f"cannot resume {ckpt}: {', '.join(f'--{k}' for k in changed)} differ from the checkpoint's "
+            f"(saved, now): {changed}; a resumed run is exact only with the same values: pass the saved ones, "
+            "or start a new run in another --output_dir"
+        )
     if not (ckpt / OPTIMIZER_FILE).is_file() and (ckpt / "optimizer.pt").exists():
         raise ValueError(
             f"cannot resume {ckpt}: its optimizer.pt / rng_state.pt are pickles (an older lerobot-salt), which "

@@ -140,6 +140,16 @@ def test_resume_is_exact(dataset_root, straight_run, tmp_path):
     bad.tokenizer.decay = 0.5
     with pytest.raises(ValueError, match=r"--tokenizer differs.*'decay': \(0.8, 0.5\)"):
         run(bad)
+    # So does a resume with another seed, batch size or learning rate (each named), before any step.
+    for field, value, saved in [
+        ("seed", 8, 7),
+        ("batch_size", 5, 4),
+        ("lr", 1e-3, 3e-3),
+        ("warmup_steps", 0, 100),
+    ]:
+        with pytest.raises(ValueError, match=rf"--{field} differ .*'{field}': \({saved}, {value}\)"):
+            run(tiny_cfg(dataset_root, out, steps=9, resume=True, **{field: value}))
+    assert (out / "checkpoints" / "last").resolve().name == "000008"
 
 
 def test_crash_during_save_keeps_last_complete_checkpoint(dataset_root, straight_run, tmp_path, monkeypatch):
