@@ -435,14 +435,39 @@ def save_checkpoint(
     return final
 
 
+def last_checkpoint(output_dir: Path) -> Path | None:
+    """The complete checkpoint ``checkpoints/last`` points at; None when the run has no complete checkpoint.
+
+    Raises:
+        FileNotFoundError: ``last`` is dangling, or missing beside complete checkpoints; one message whatever
+            the flags, saying how to repair it.
+    """
+    ckpts = output_dir / CHECKPOINTS_DIR
+    last = ckpts / LAST_LINK
+    if last.exists():
+        return last.resolve()
+    complete = sorted(p.name for p in ckpts.glob("[0-9]" * 6) if p.is_dir()) if ckpts.is_dir() else []
+    if not last.is_symlink() and not complete:
+        return None  # nothing, or only .partial directories a kill left behind: a fresh start is fine
+    state = f"points to {os.readlink(last)!r}, which does not exist" if last.is_symlink() else "is missing"
+    fix = (
+        f"point it at the latest complete checkpoint (`ln -sfn {complete[-1]} {last}`) and pass --resume=true"
+        if complete
+        else f"no complete checkpoint is left: remove the link (`rm {last}`) to start over"
+    )
+    raise FileNotFoundError(f"{last} {state}; {fix}, or use a new --output_dir")
+
+
 def load_checkpoint(
     output_dir: Path, objective: nn.Module, optimizer: torch.optim.Optimizer, cfg: TrainTokenizerConfig
 ) -> tuple[int, dict[str, list[dict]]]:
     """Restore model, optimizer and RNG from ``checkpoints/last``; returns ``(step, history)``."""
-    last = output_dir / CHECKPOINTS_DIR / LAST_LINK
-    if not last.exists():
-        raise FileNotFoundError(f"--resume=true but {last} does not exist; start without --resume")
-    ckpt = last.resolve()
+    ckpt = last_checkpoint(output_dir)
+    if ckpt is None:
+        raise FileNotFoundError(
+            f"--resume=true but {output_dir / CHECKPOINTS_DIR / LAST_LINK} does not exist (no complete checkpoint "
+            "yet); start without --resume"
+        )
     saved = json.loads((ckpt / "train_config.json").read_text())
     current = _config_json(cfg)
     for key in ("dataset", "tokenizer"):
@@ -614,11 +639,13 @@ def check_output_dir(cfg: TrainTokenizerConfig) -> None:
             f"--resume=true continues a trained tokenizer's checkpoints, but {kind!r} is fitted in one pass "
             f"(trained types: {sorted(OBJECTIVES)}); pass --overwrite=true to fit it again into {out_dir}"
         )
-    ckpts = out_dir / CHECKPOINTS_DIR
-    if not cfg.resume and (ckpts.exists() or ckpts.is_symlink()):
+    ckpt = last_checkpoint(
+        out_dir
+    )  # a broken `last` link is reported here, the same with or without --resume
+    if not cfg.resume and ckpt is not None:
         raise FileExistsError(
-            f"{out_dir} already holds checkpoints ({ckpts}); pass --resume=true to continue them or a new "
-            "--output_dir (--overwrite=true never replaces checkpoints)"
+            f"{out_dir} already holds checkpoints (last: {ckpt.name}); pass --resume=true to continue them or a "
+            "new --output_dir (--overwrite=true never replaces checkpoints)"
         )
     earlier = [n for n in (TOKENIZER_DIR, METRICS_FILE) if (out_dir / n).exists()]
     if earlier and not (cfg.resume or cfg.overwrite):

@@ -1,5 +1,8 @@
 import json
 import math
+import os
+import shutil
+import stat
 import sys
 from pathlib import Path
 
@@ -195,7 +198,8 @@ def test_a_fitted_artifact_is_never_overwritten_without_overwrite(dataset_root, 
     assert ActionTokenizer.from_pretrained(out / "tokenizer").config.n_bins == 64
     assert json.loads((out / "metrics.json").read_text())["vocab_size"] == 64
     # Checkpoints are never replaced by --overwrite.
-    (out / "checkpoints").mkdir()
+    (out / "checkpoints" / "000004").mkdir(parents=True)
+    (out / "checkpoints" / "last").symlink_to("000004")
     with pytest.raises(FileExistsError, match="--overwrite=true never replaces checkpoints"):
         cli(monkeypatch, *data, "--tokenizer.type=bin", "--overwrite=true")
 
@@ -253,6 +257,35 @@ def test_no_module_loads_pickles_with_weights_only_false():
     assert repo_sources
     unsafe = "weights_only=" + "False"
     assert [str(p) for p in repo_sources if unsafe in p.read_text()] == []
+
+
+def test_a_dangling_last_link_gets_one_message_with_or_without_resume(dataset_root, straight_run, tmp_path):
+    out = tmp_path / "run"
+    shutil.copytree(straight_run, out, symlinks=True)
+    ckpts = out / "checkpoints"
+    shutil.rmtree(ckpts / "000008")  # `last` -> 000008 now dangles; 000004 is complete
+    for resume in (True, False):
+        with pytest.raises(
+            FileNotFoundError, match=r"last points to '000008', which does not exist; .*ln -sfn 000004"
+        ):
+            run(tiny_cfg(dataset_root, out, steps=8, resume=resume))
+    (ckpts / "last").unlink()
+    (ckpts / "last").symlink_to("000004")  # what the message says to do
+    run(tiny_cfg(dataset_root, out, steps=8, resume=True))
+    assert_same_state(checkpoint_state(out, 8), checkpoint_state(straight_run, 8))
+    shutil.rmtree(ckpts / "000004")
+    shutil.rmtree(ckpts / "000008")  # nothing complete left
+    for resume in (True, False):
+        with pytest.raises(FileNotFoundError, match="no complete checkpoint is left: remove the link"):
+            run(tiny_cfg(dataset_root, out, steps=8, resume=resume))
+
+
+def test_checkpoint_modes_follow_the_umask(straight_run):
+    umask = os.umask(0o022)
+    os.umask(umask)
+    ckpt = straight_run / "checkpoints" / "000008"
+    assert stat.S_IMODE(ckpt.stat().st_mode) == 0o777 & ~umask  # not mkdtemp's 0700
+    assert {stat.S_IMODE(p.stat().st_mode) for p in ckpt.iterdir()} == {0o666 & ~umask}  # not 0600
 
 
 def test_resume_without_checkpoint_fails(dataset_root, tmp_path):
