@@ -19,7 +19,7 @@ exactly what a policy must output. One episode is a sequence of phases::
   (executed = clean + noise) the next clean action therefore corrects the executed noise, as DART intends.
 
 :func:`run_episode` plays one episode (optionally from a perturbed start and with noisy execution) and
-returns its frames with the clean actions. :func:`perturbed_start` moves the objects' start poses away from
+returns its frames with the clean actions. :func:`sample_start` and :func:`start_from` move the objects' start poses away from
 the 24 evaluation configurations: carrot, spoon and stack have exactly 24 start configurations in
 ManiSkill3 (``episode_id`` wraps modulo 24), so only perturbed starts are disjoint from the evaluation set.
 """
@@ -36,7 +36,7 @@ import numpy as np
 import torch
 
 from lerobot_salt.envs.simpler import (
-    SIMPLER_TASKS,
+    BRIDGE_DEFAULT_ROTATION,
     SimplerWidowXEnv,
     euler_sxyz_to_matrix,
     matrix_to_euler_sxyz,
@@ -190,8 +190,6 @@ class SceneReader:
 
     def ee_pose(self) -> tuple[np.ndarray, np.ndarray]:
         """``(R, p)`` of the EE in the base frame, R in BridgeV2's convention (identity = pointing down)."""
-        from lerobot_salt.envs.simpler import BRIDGE_DEFAULT_ROTATION
-
         pose = self.raw.agent.controller.controllers["arm"].ee_pose_at_base
         rot = quat_wxyz_to_matrix(pose.q[0].cpu().numpy()) @ BRIDGE_DEFAULT_ROTATION.T
         return rot, pose.p[0].cpu().numpy().astype(np.float64)
@@ -380,45 +378,89 @@ class ScriptedExpert:
 # --------------------------------------------------------------------------------------------------------
 
 
-@dataclass(frozen=True)
-class Perturbation:
-    """Start-pose perturbation of the objects (uniform in +-xy metres, +-yaw radians about the vertical)."""
+EVAL_EPISODES = 24  # SimplerEnv's evaluation episode ids are 0..23
+# A collected start moves the source object at least this far from its configuration: carrot, spoon and stack
+# have exactly 24 start configurations (ManiSkill3 wraps episode_id mod 24), all of them evaluation episodes.
+MIN_START_OFFSET = 0.005
 
-    xy: float = 0.0
-    yaw: float = 0.0
+
+@dataclass(frozen=True)
+class StartPose:
+    """A start state: the task's start configuration ``config_id`` with its objects moved on the table.
+
+    ``source_dxy`` / ``target_dxy`` shift the objects (m, world frame), ``source_yaw`` turns the source
+    object about the vertical (rad). The eggplant's target (the basket, part of the sink) never moves.
+    """
+
+    config_id: int
+    source_dxy: tuple[float, float] = (0.0, 0.0)
+    target_dxy: tuple[float, float] = (0.0, 0.0)
+    source_yaw: float = 0.0
 
     @property
-    def active(self) -> bool:
-        """Whether it moves anything."""
-        return self.xy > 0 or self.yaw > 0
+    def perturbed(self) -> bool:
+        """Whether it differs from configuration ``config_id``."""
+        return any(self.source_dxy) or any(self.target_dxy) or self.source_yaw != 0.0
+
+
+def num_start_configs(env: SimplerWidowXEnv) -> int:
+    """How many distinct start configurations the task has (``episode_id`` wraps modulo this)."""
+    raw = env.maniskill_env.unwrapped
+    return len(raw.xyz_configs) * len(raw.quat_configs)
+
+
+def sample_start(
+    env: SimplerWidowXEnv, rng: np.random.Generator, xy: float, yaw: float, target_xy: float | None = None
+) -> StartPose:
+    """A random start away from the evaluation set.
+
+    The configuration is drawn among ids >= 24 when the task has more than 24 (eggplant: 64), else among
+    all 24; the source object then moves uniformly within +-``xy`` (and, on a task whose configurations are
+    all evaluation episodes, at least ``MIN_START_OFFSET`` from where its configuration puts it) and turns
+    within +-``yaw``; the target moves within +-``target_xy`` (default ``xy``).
+
+    Raises:
+        ValueError: if ``xy`` cannot reach ``MIN_START_OFFSET`` on a task whose configurations are all
+            evaluation episodes.
+    """
+    n = num_start_configs(env)
+    if n <= EVAL_EPISODES and xy < 2 * MIN_START_OFFSET:
+        raise ValueError(
+            f"task '{env.task}' has {n} start configurations, all of them SimplerEnv evaluation episodes "
+            f"0..{EVAL_EPISODES - 1}: collected starts must be perturbed, and perturb_xy={xy} m is too "
+            f"small (use >= {2 * MIN_START_OFFSET} m)"
+        )
+    config_id = int(rng.integers(EVAL_EPISODES, n)) if n > EVAL_EPISODES else int(rng.integers(n))
+    while True:
+        dxy = rng.uniform(-xy, xy, 2) if xy > 0 else np.zeros(2)
+        if n > EVAL_EPISODES or np.linalg.norm(dxy) >= MIN_START_OFFSET:
+            break
+    txy = xy if target_xy is None else target_xy
+    target = (0.0, 0.0) if env.task == "eggplant" else tuple(float(v) for v in rng.uniform(-txy, txy, 2))
+    turn = float(rng.uniform(-yaw, yaw)) if yaw > 0 else 0.0
+    return StartPose(config_id, (float(dxy[0]), float(dxy[1])), target, turn)
 
 
 @contextlib.contextmanager
-def perturbed_start(
-    env: SimplerWidowXEnv, episode_id: int, perturbation: Perturbation, rng: np.random.Generator
-) -> Iterator[int]:
-    """Make the next ``reset(options={"episode_id": i})`` start from a perturbed copy of episode ``episode_id``.
+def start_from(env: SimplerWidowXEnv, start: StartPose) -> Iterator[int]:
+    """Make the next ``env.reset(options={"episode_id": i})`` start from ``start``; yields that ``i``.
 
-    ManiSkill3's bridge envs draw the start from ``xyz_configs`` (positions of both objects) and
-    ``quat_configs``: this temporarily replaces them by a single perturbed configuration, so the env's own
-    reset (settling, bounding boxes for the success check) runs unchanged. Yields the episode id to reset
-    with. The source object's yaw is perturbed; both objects' xy (the eggplant's basket target is fixed).
+    ManiSkill3's bridge envs draw a start from ``xyz_configs`` (both objects' positions) and
+    ``quat_configs``: these are replaced for the duration by the single perturbed configuration, so the
+    env's own reset (settling, the bounding boxes its success check uses) runs unchanged.
     """
     raw = env.maniskill_env.unwrapped
     xyz, quat = raw.xyz_configs, raw.quat_configs
     n_quat = len(quat)
-    pos_id = (episode_id % (len(xyz) * n_quat)) // n_quat
-    quat_id = episode_id % n_quat
+    pos_id = (start.config_id % (len(xyz) * n_quat)) // n_quat
+    quat_id = start.config_id % n_quat
     new_xyz = xyz[pos_id : pos_id + 1].clone()
     new_quat = quat[quat_id : quat_id + 1].clone()
-    movable = [0] if env.task == "eggplant" else [0, 1]
-    for i in movable:
-        new_xyz[0, i, :2] += torch.as_tensor(
-            rng.uniform(-perturbation.xy, perturbation.xy, 2), dtype=xyz.dtype
-        )
-    yaw = float(rng.uniform(-perturbation.yaw, perturbation.yaw))
-    half = torch.tensor([math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)], dtype=quat.dtype)
-    new_quat[0, 0] = _quat_mul(half, new_quat[0, 0])  # world-z turn, then the configured orientation
+    new_xyz[0, 0, :2] += torch.tensor(start.source_dxy, dtype=xyz.dtype)
+    new_xyz[0, 1, :2] += torch.tensor(start.target_dxy, dtype=xyz.dtype)
+    half = start.source_yaw / 2
+    turn = torch.tensor([math.cos(half), 0.0, 0.0, math.sin(half)], dtype=quat.dtype)
+    new_quat[0, 0] = _quat_mul(turn, new_quat[0, 0])  # the configured orientation, then a world-z turn
     raw.xyz_configs, raw.quat_configs = new_xyz, new_quat
     try:
         yield 0
@@ -458,8 +500,9 @@ class EpisodeRecord:
     """One played episode: what the policy saw, the clean expert actions, and the outcome."""
 
     task: str
-    episode_id: int
+    episode_id: int  # the evaluation episode id, or the configuration a perturbed start came from
     seed: int | None
+    start: StartPose | None = None  # None: the unperturbed episode ``episode_id``
     images: list[np.ndarray] = field(default_factory=list)  # (H, W, 3) uint8 before each action
     states: list[np.ndarray] = field(default_factory=list)  # (7,) float32 before each action
     actions: list[np.ndarray] = field(default_factory=list)  # (7,) clean expert actions
@@ -486,30 +529,30 @@ class EpisodeRecord:
 def run_episode(
     env: SimplerWidowXEnv,
     expert: ScriptedExpert,
-    episode_id: int,
+    start: int | StartPose,
     *,
     seed: int | None = None,
-    perturbation: Perturbation | None = None,
     noise: ActionNoise | None = None,
     rng: np.random.Generator | None = None,
     record_frames: bool = True,
 ) -> EpisodeRecord:
     """Play one full-length episode of the expert in ``env``.
 
-    ``perturbation`` (with ``rng``) moves the start away from configuration ``episode_id``; ``noise`` (with
+    ``start`` is an episode id (the evaluation protocol) or a :class:`StartPose`. ``noise`` (drawn from
     ``rng``) perturbs the executed action while the clean one is recorded. ``record_frames=False`` keeps
-    only the outcome, actions and phases (evaluation).
+    only the outcome, actions and phases.
     """
     rng = rng if rng is not None else np.random.default_rng(seed)
-    perturbation = perturbation or Perturbation()
     noise = noise or ActionNoise()
-    if perturbation.active:
-        with perturbed_start(env, episode_id, perturbation, rng) as reset_id:
+    pose = start if isinstance(start, StartPose) else None
+    if pose is not None and pose.perturbed:
+        with start_from(env, pose) as reset_id:
             obs, _ = env.reset(seed=seed, options={"episode_id": reset_id})
     else:
-        obs, _ = env.reset(seed=seed, options={"episode_id": episode_id})
+        obs, _ = env.reset(seed=seed, options={"episode_id": pose.config_id if pose else int(start)})
     expert.reset()
-    record = EpisodeRecord(env.task, episode_id, seed)
+    image_key = next(iter(obs["pixels"]))
+    record = EpisodeRecord(env.task, pose.config_id if pose else int(start), seed, pose)
     for _ in range(env._max_episode_steps):
         action = expert.act()
         sent = action.copy()
@@ -517,7 +560,7 @@ def run_episode(
             sent[:3] += rng.normal(0.0, noise.xyz, 3).astype(np.float32)
             sent[3:6] += rng.normal(0.0, noise.rot, 3).astype(np.float32)
         if record_frames:
-            record.images.append(obs["pixels"][env._image_key])
+            record.images.append(obs["pixels"][image_key])
             record.states.append(obs["agent_pos"].copy())
         record.actions.append(action)
         record.executed.append(sent)
@@ -528,8 +571,3 @@ def run_episode(
         if truncated:
             break
     return record
-
-
-def task_horizon(task: str) -> int:
-    """Upstream episode length of a task."""
-    return SIMPLER_TASKS[task].max_steps
