@@ -593,6 +593,73 @@ def test_resume_converts_a_finished_shard_again_when_its_file_changed(tmp_path, 
     assert sources(tmp_path / "out") == [4, 5, 2, 3]
 
 
+_KILLED_CONVERSION = """
+import sys, time
+from pathlib import Path
+from lerobot.datasets import LeRobotDataset
+from lerobot_salt.data.bridge import BridgeConvertConfig, convert_rlds
+
+raw, out, signal = map(Path, sys.argv[1:4])
+real = LeRobotDataset.save_episode
+
+def save_episode(self, *args, **kwargs):
+    real(self, *args, **kwargs)
+    if Path(self.root).name == "train-00001":  # one episode of shard 1 is on disk, its shard is not done
+        signal.write_text("saved")
+        time.sleep(600)
+
+LeRobotDataset.save_episode = save_episode
+convert_rlds(BridgeConvertConfig(raw_dir=raw, output_dir=out, cameras=["image_0"]))
+"""
+
+
+def dataset_files(root: Path) -> dict[str, bytes]:
+    """Every file of a converted dataset but the conversion summary (it holds the wall time)."""
+    return {
+        str(p.relative_to(root)): p.read_bytes()
+        for p in sorted(root.rglob("*"))
+        if p.is_file() and str(p.relative_to(root)) != bridge.SUMMARY_FILE
+    }
+
+
+@pytest.mark.slow
+def test_kill_9_mid_shard_then_resume_is_bit_exact(tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    records = sample_records()[:6]
+    raw = make_raw_dir(tmp_path / "raw", [records[:2], records[2:4], records[4:]])
+    convert_rlds(BridgeConvertConfig(raw_dir=raw, output_dir=tmp_path / "ref", cameras=["image_0"]))
+
+    out, flag = tmp_path / "out", tmp_path / "saved"
+    proc = subprocess.Popen([sys.executable, "-c", _KILLED_CONVERSION, str(raw), str(out), str(flag)])
+    try:
+        deadline = time.monotonic() + 300
+        while not flag.exists() and proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert flag.exists(), f"the conversion did not reach shard 1 (exit code {proc.poll()})"
+        os.kill(proc.pid, signal.SIGKILL)
+    finally:
+        proc.kill()
+        proc.wait()
+    parts = tmp_path / "out.parts"
+    assert (parts / "train-00000" / "shard_done.json").is_file()
+    assert (parts / "train-00001").is_dir() and not (parts / "train-00001" / "shard_done.json").exists()
+    assert not out.exists()
+
+    summary = convert_rlds(BridgeConvertConfig(raw_dir=raw, output_dir=out, cameras=["image_0"]))
+    assert (summary.episodes, summary.frames) == (6, 48)
+    ref, got = dataset_files(tmp_path / "ref"), dataset_files(out)
+    assert sorted(got) == sorted(ref)
+    for name in ref:
+        if name == "meta/stats.json":  # LeRobot orders its keys by set iteration (the process's hash seed)
+            assert json.loads(got[name]) == json.loads(ref[name])
+        else:
+            assert got[name] == ref[name], name
+
+
 def test_parallel_workers_write_the_same_dataset(tmp_path):
     records = sample_records()[:4]
     raw = make_raw_dir(tmp_path / "raw", [records[:2], records[2:]])
