@@ -106,12 +106,21 @@ def test_invalid_statistics_are_refused_on_load(tmp_path, keep_hash, q01, q99, m
         ActionTokenizer.from_pretrained(path)
 
 
-def test_invalid_statistics_are_refused_through_a_processor_step():
+@pytest.mark.parametrize(
+    ("key", "value", "match"),
+    [
+        ("stats_q99", -1.0, r"q99\[0\] = -1 < q01\[0\]"),
+        ("stats_q01", float("nan"), r"q01\[0\] = nan is not finite"),
+    ],
+)
+def test_invalid_statistics_are_refused_through_a_processor_step(key, value, match):
     tok = fitted_tokenizer("bin")
     state = {k: v.clone() for k, v in tok.state_dict().items()}
-    state["stats_q99"][0] = state["stats_q01"][0] - 1.0
+    state[key][0] = value
     step = SaltActionTokenizerProcessorStep(tokenizer_config=tok.config_dict())
-    with pytest.raises(ValueError, match=r"loaded tokenizer state .*q99\[0\] = .* < q01\[0\]"):
+    with pytest.raises(
+        ValueError, match=r"loaded tokenizer state \(stats_q01 / stats_q99\): action stats: " + match
+    ):
         step.load_state_dict(state)
 
 
