@@ -32,6 +32,19 @@ logger = logging.getLogger(__name__)
 LABELS_FILE = "meta/verb_labels.json"
 
 
+# The kinds of reasons ``label_episodes`` records in ``dropped``, by how each reason starts.
+DROP_KINDS = {
+    "empty instruction": "empty instruction",
+    "no verb found": "no verb found",
+    "verb ": "below min_count",
+}
+
+
+def drop_kind(reason: str) -> str:
+    """The kind of a ``dropped`` reason (a value of :data:`DROP_KINDS`; an unknown reason is its own kind)."""
+    return next((kind for start, kind in DROP_KINDS.items() if reason.startswith(start)), reason)
+
+
 @dataclass
 class VerbLabels:
     """Per-episode verb classes of one dataset."""
@@ -51,6 +64,10 @@ class VerbLabels:
     def class_index(self, episode_index: int) -> int:
         """Integer class id of an episode (position in ``classes``)."""
         return self.classes.index(self.episodes[episode_index])
+
+    def drop_counts(self) -> Counter:
+        """How many episodes were dropped for each kind of reason (:data:`DROP_KINDS`)."""
+        return Counter(drop_kind(r) for r in self.dropped.values())
 
     def to_json(self) -> dict:
         """JSON form (episode keys as strings)."""

@@ -223,7 +223,7 @@ def test_label_episodes_filters_splits_and_folds(lookup):
     assert again.to_json() == labels.to_json()
 
 
-def test_cli_labels_a_converted_sample_slice(tmp_path, monkeypatch):
+def test_cli_labels_a_converted_sample_slice(tmp_path, monkeypatch, capsys):
     from lerobot_salt.data.bridge import BridgeConvertConfig, convert_rlds
     from lerobot_salt.scripts import label_verbs
     from tests.data.test_bridge import make_raw_dir, sample_records
@@ -251,3 +251,36 @@ def test_cli_labels_a_converted_sample_slice(tmp_path, monkeypatch):
     assert raw["split"]["val"] == split_episodes(sorted(instructions))[1]
     with Image.open(root / "meta" / "verb_labels.png") as png:
         assert png.format == "PNG" and png.size[0] > 300
+    # The summary reaches the console (LeRobot's INFO handler), with the per-reason drop counts.
+    err = capsys.readouterr().err
+    assert "10 of 10 episodes labelled with 3 classes (spacy_lookup)" in err and "0 dropped {}" in err
+
+    # An existing label file (here: ground truth, as a synthetic dataset has) is never replaced silently.
+    truth = VerbLabels(source="ground_truth", classes=["put"], episodes=dict.fromkeys(instructions, "put"))
+    truth.save(root)
+    before = (root / "meta" / "verb_labels.json").read_bytes()
+    with pytest.raises(
+        FileExistsError, match=r"source 'ground_truth', 10 labelled episodes.*--overwrite=true"
+    ):
+        label_verbs.main()
+    assert (root / "meta" / "verb_labels.json").read_bytes() == before
+    # Told to overwrite, it keeps the old files as numbered backups (never over an earlier backup).
+    png_before = (root / "meta" / "verb_labels.png").read_bytes()
+    (root / "meta" / "verb_labels.json.bak-1").write_text("an earlier backup")
+    monkeypatch.setattr(sys, "argv", [*argv, "--overwrite=true"])
+    label_verbs.main()
+    assert (root / "meta" / "verb_labels.json.bak-1").read_text() == "an earlier backup"
+    assert (root / "meta" / "verb_labels.json.bak-2").read_bytes() == before
+    assert (root / "meta" / "verb_labels.png.bak-1").read_bytes() == png_before
+    assert (
+        VerbLabels.load(root).source == "spacy_lookup" and "previous files kept as" in capsys.readouterr().err
+    )
+
+    # No verb reaching --min_count is an error that writes nothing (it used to exit 0 with an empty class list).
+    monkeypatch.setattr(sys, "argv", [*argv, "--overwrite=true", "--min_count=100"])
+    written = sorted(p.name for p in (root / "meta").iterdir())
+    with pytest.raises(
+        ValueError, match=r"no verb has --min_count=100 .*'put': 4, 'flip': 4, 'turn': 2\); lower --min_count"
+    ):
+        label_verbs.main()
+    assert sorted(p.name for p in (root / "meta").iterdir()) == written
