@@ -254,3 +254,32 @@ def test_step_replaces_fast_in_a_pi0fast_style_preprocessor_on_a_dataloader_batc
     )
     assert torch.equal(again[ACTION_TOKENS], out[ACTION_TOKENS])
     assert torch.equal(again[OBS_LANGUAGE_TOKENS], out[OBS_LANGUAGE_TOKENS])
+
+
+@pytest.mark.parametrize(
+    ("value", "match"),
+    [
+        (
+            float("nan"),
+            r"non-finite value nan in batch row \d+, step \d+, dim 6 \(episode 1, dataset index 27\)",
+        ),
+        (
+            -1.0,
+            r"gripper dim 6 = -1 \(raw; -3 normalized\) in batch row \d+, step \d+ \(episode 1, dataset index 27\)",
+        ),
+    ],
+)
+def test_a_dataloader_batch_with_a_bad_action_names_episode_and_frame(value, match, tmp_path):
+    """What lerobot-train runs: dataset -> DataLoader -> LeRobot's normalizer -> our step. Before, a NaN gripper
+    became "closed" (-1) and a -1 gripper "closed" too, and training went on."""
+    episodes = synthetic_episodes(3, 20)
+    episodes[1][7, 6] = value  # episode 1, frame 7 = dataset index 20 + 7
+    ds = build_lerobot_dataset(tmp_path / "ds", episodes, repo_id="local/salt_bad_action")
+    tok = fitted_tokenizer("bin")
+    pipe = action_pipeline(tok)
+    batch = next(iter(torch.utils.data.DataLoader(ds, batch_size=len(ds), shuffle=False)))
+    with pytest.raises(ValueError, match=match):
+        pipe(batch)
+    batch[ACTION][batch["episode_index"] == 1] = 0.0  # the same batch without the bad frame goes through
+    batch[ACTION][..., 6] = 1.0
+    assert pipe(batch)[ACTION_TOKENS].shape == (len(ds), 56)
