@@ -15,8 +15,14 @@ A LeRobot v2.1 conversion from the Hub, upgraded by LeRobot's own v2.1 -> v3.0 c
     lerobot-salt-convert-bridge --config_path=configs/bridge/ipec_bridge_orig_lerobot.json \
         --raw_dir=/data/bridge_orig_v21 --output_dir=/data/bridge_orig_lerobot
 
+Camera views are decoded into the pixels TFDS gives (``--jpeg_decoder=tfds``, the default: libjpeg's
+INTEGER_FAST IDCT through ``simplejpeg``); ``--jpeg_decoder=pil`` decodes with Pillow's accurate IDCT instead
+(up to 17 levels away). The default ``bridge_orig`` conversion of the shared sample (25 episodes) took 28.5
+to 30.2 s wall, imports included, on 2 cores at load average ~6 (``OMP_NUM_THREADS=1
+lerobot-salt-convert-bridge --raw_dir=../shared/data/bridge_rlds_sample/1.0.0 --output_dir=OUT``).
+
 An interrupted RLDS conversion resumes when rerun with the same options: finished shards are kept in
-``<output_dir>.parts/``. The summary (episodes, frames, instructions, skipped records and why) is logged and
+``<output_dir>.parts/``, and are converted again when their source shard changed (size or mtime). The summary (episodes, frames, instructions, skipped records and why) is logged and
 saved as ``<output_dir>/meta/bridge_conversion.json``.
 """
 
