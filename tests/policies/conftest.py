@@ -199,3 +199,53 @@ def tiny_policies(policy_dataset, tokenizer_dirs, vision_dirs, tiny_lm_dir):
         return cache[kind]
 
     return get
+
+
+def make_distinguishable(policy, seed: int = 0, qk_std: float = 0.3):
+    """Re-draw the action rows and the attention projections so that decoding depends on every input.
+
+    An untrained policy fresh from ``make_tiny_policy`` cannot tell one action id from another: its action
+    rows are the mean of the LM's word rows plus a tiny covariance draw (all within ~3e-6 of each other), so
+    the logits over the allowed ids agree to ~3e-5 and no test could see a wrong id. Here:
+
+    - the action rows (input embedding = tied output head) are redrawn i.i.d. N(0, 0.02^2), the scale of the
+      LM's own word rows (Qwen's ``initializer_range``), so different ids have clearly different logits;
+    - every layer's q / k projections are redrawn at std ``qk_std`` (0.3), so attention is sharp and content-
+      and position-dependent, as in a trained LM, instead of near uniform (std 0.02 gives attention logits
+      ~0.1, and neither the image nor RoPE positions would move an argmax).
+
+    Measured on the tiny fixture (vqvae, the 4 frames of ``fixed_batch``): the top-1 / top-2 logit margin is
+    >= 1e-3 at every position (float noise between cached and uncached paths is ~1e-6); a zero image changes
+    ~75% of the ids, a missing /255 ~64%, decode positions shifted by one 29-75%.
+    """
+    lm = policy.lm
+    vocab = policy.action_vocab
+    gen = torch.Generator().manual_seed(seed)
+    with torch.no_grad():
+        rows = torch.randn(vocab.num_rows, lm.config.hidden_size, generator=gen) * 0.02
+        lm.get_input_embeddings().weight[vocab.start : vocab.end] = rows
+        head = lm.get_output_embeddings().weight
+        if head.data_ptr() != lm.get_input_embeddings().weight.data_ptr():
+            head[vocab.start : vocab.end] = rows
+        for layer in lm.model.layers:
+            for proj in (layer.self_attn.q_proj, layer.self_attn.k_proj):
+                proj.weight.copy_(torch.randn(proj.weight.shape, generator=gen) * qk_std)
+    policy.eval()
+    return policy
+
+
+@pytest.fixture(scope="session")
+def distinct_policies(policy_dataset, tokenizer_dirs, vision_dirs, tiny_lm_dir):
+    """Cache of ``kind -> (policy, pre, post, dataset)`` whose outputs depend on ids, images and positions
+    (:func:`make_distinguishable`); never trained, so tests may not change its weights."""
+    cache = {}
+
+    def get(kind: str):
+        if kind not in cache:
+            policy, pre, post, ds = make_tiny_policy(
+                kind, policy_dataset, tokenizer_dirs, vision_dirs, tiny_lm_dir
+            )
+            cache[kind] = (make_distinguishable(policy), pre, post, ds)
+        return cache[kind]
+
+    return get

@@ -6,7 +6,7 @@ import logging
 
 import pytest
 import torch
-from lerobot.utils.constants import ACTION, ACTION_TOKENS, OBS_LANGUAGE_TOKENS
+from lerobot.utils.constants import ACTION, ACTION_TOKENS, OBS_LANGUAGE_ATTENTION_MASK, OBS_LANGUAGE_TOKENS
 
 from lerobot_salt.policies.salt_minivla import (
     SaltMinivlaConfig,
@@ -129,14 +129,21 @@ def test_parameters_are_float32_master_weights(
     assert {p.dtype for p in policy.parameters()} == {torch.float32}
 
 
-def test_images_resized_scaled_or_rejected(tiny_policies):
-    policy, pre, _, ds = tiny_policies("vqvae")
+def test_images_drive_the_output_uint8_is_scaled_others_rejected(distinct_policies):
+    """uint8 images give exactly the ids of the same image as floats in [0, 1] (so they are divided by 255:
+    without it ~64% of the ids change), while another image does change the ids."""
+    policy, pre, _, ds = distinct_policies("vqvae")
     batch = pre(fixed_batch(ds))
-    ref = policy.predict_action_chunk(batch)
+    ids, _ = policy.generate_action_ids(batch)
     as_uint8 = {**batch, IMAGE_KEY: (batch[IMAGE_KEY] * 255).round().to(torch.uint8)}
-    torch.testing.assert_close(policy.predict_action_chunk(as_uint8), ref, atol=0.05, rtol=0)
+    assert torch.equal(policy.generate_action_ids(as_uint8)[0], ids)
+    torch.testing.assert_close(
+        policy.predict_action_chunk(as_uint8), policy.predict_action_chunk(batch), rtol=0, atol=0
+    )
+    rolled = {**batch, IMAGE_KEY: batch[IMAGE_KEY].roll(1, dims=0)}  # each sample sees another's image
+    assert not torch.equal(policy.generate_action_ids(rolled)[0], ids)
     big = {**batch, IMAGE_KEY: torch.nn.functional.interpolate(batch[IMAGE_KEY], size=(48, 40))}
-    assert policy.predict_action_chunk(big).shape == ref.shape  # any size is resized per tower
+    assert policy.predict_action_chunk(big).shape == (4, 8, 7)  # any size is resized per tower
     with pytest.raises(ValueError, match="channel-first"):
         policy.predict_action_chunk({**batch, IMAGE_KEY: batch[IMAGE_KEY].permute(0, 2, 3, 1)})
     with pytest.raises(ValueError, match=r"expected floats in \[0, 1\]"):
@@ -312,21 +319,44 @@ def test_fast_stop_rule_formula(tiny_policies):
 # ------------------------------------------------------------------------------------------------ decoding
 
 
-@pytest.mark.parametrize("kind", ["vqvae", "fast"])
-def test_cached_greedy_decoding_matches_the_full_forward(kind, tiny_policies):
-    """KV-cached decoding emits, at every position, the argmax of the uncached teacher-forced forward.
+def _top2_margin(logits: torch.Tensor, mask: torch.Tensor) -> float:
+    """Smallest gap between the best and the second-best allowed id over real positions."""
+    top2 = logits.topk(2, dim=-1).values
+    return float((top2[..., 0] - top2[..., 1])[mask].min())
 
-    An untrained tiny LM has near-tied logits, and the cached and uncached paths differ by float rounding
-    (~1e-6), so a tie may break either way: the emitted id must be the argmax up to that rounding.
+
+@pytest.mark.parametrize("kind", ["vqvae", "fast", "bin"])
+def test_cached_greedy_decoding_matches_the_full_forward(kind, distinct_policies):
+    """KV-cached decoding emits exactly the argmax of the uncached teacher-forced forward at every position,
+    and feeds the LM the position ids the full forward uses (real prefix length + j for action token j).
+
+    On ``distinct_policies`` every argmax wins by >= 1e-4 (checked), 100x the float difference between the two
+    paths, so the ids must be identical; decode positions off by one change 29-75% of them.
     """
-    policy, pre, _, ds = tiny_policies(kind)
+    policy, pre, _, ds = distinct_policies(kind)
     batch = pre(fixed_batch(ds))
-    ids, mask = policy.generate_action_ids(batch)
-    logits = policy._teacher_forced_logits(batch, ids, mask)  # (B, L, K), no cache
-    chosen = logits.gather(-1, ids.unsqueeze(-1)).squeeze(-1)  # (B, L)
-    gap = (logits.max(-1).values - chosen)[mask]
-    assert gap.max().item() < 1e-4
-    assert (logits.argmax(-1)[mask] == ids[mask]).float().mean().item() > 0.9
+    calls = []
+
+    def capture(module, args, kwargs):
+        calls.append(kwargs["position_ids"].detach().clone())
+
+    handle = policy.lm.get_decoder().register_forward_pre_hook(capture, with_kwargs=True)
+    try:
+        ids, mask = policy.generate_action_ids(batch)
+    finally:
+        handle.remove()
+    with torch.no_grad():
+        logits = policy._teacher_forced_logits(batch, ids, mask)  # (B, L, K), no cache
+    assert _top2_margin(logits, mask) > 1e-4  # the fixture separates ids: equality below is meaningful
+    assert torch.equal(torch.where(mask, logits.argmax(-1), 0), ids)
+    # Position ids: the prefix (patches + left-padded prompt) at 0..n-1 over its real tokens, then n, n+1, ...
+    n_real = len(policy.config.camera_keys) * policy.vision.num_patches + batch[
+        OBS_LANGUAGE_ATTENTION_MASK
+    ].sum(1)
+    assert len(calls) == ids.shape[1]  # one prefix pass + one pass per emitted token but the last
+    assert torch.equal(calls[0].max(dim=1).values, n_real - 1)
+    for j, pos in enumerate(calls[1:]):
+        assert pos.tolist() == (n_real + j)[:, None].tolist(), f"decode step {j + 1}"
 
 
 def test_fast_decoding_always_spells_one_chunk(tiny_policies):
@@ -471,26 +501,94 @@ def test_validate_processors_names_what_was_lost(tiny_policies):
         validate_salt_minivla_processors(policy, lost, post)
 
 
-def test_evaluate_policy_on_dataset_against_direct_computation(tiny_policies):
+def _episode_actions(ds, episodes):
+    """Raw actions of each episode, straight from the parquet files (not through the dataset's indexing)."""
     import numpy as np
     import pyarrow.dataset as pa_ds
 
-    policy, pre, post, ds = tiny_policies("vqvae")
-    result = evaluate_policy_on_dataset(policy, pre, post, ds, episodes=[6, 7], batch_size=8)
-    assert result["frames"] == 32 and result["episodes"] == [6, 7] and result["invalid_chunks"] == 0
-    assert 0.0 <= result["token_accuracy"] <= 1.0 and result["decode_steps_per_chunk"] == 7
-    # The baseline from the raw parquet actions: |mean - a| over every real step of every frame's chunk.
     table = pa_ds.dataset(str(ds.root / "data"), format="parquet").to_table(
         columns=["action", "episode_index"]
     )
     actions = np.stack(table.column("action").to_numpy(zero_copy_only=False)).astype(np.float64)
     ep = table.column("episode_index").to_numpy()
+    return {e: actions[ep == e] for e in episodes}
+
+
+def _frames_of(ds, episodes):
+    meta = ds.meta.episodes
+    rows = {int(e): i for i, e in enumerate(meta["episode_index"])}
+    return [
+        f
+        for e in episodes
+        for f in range(int(meta[rows[e]]["dataset_from_index"]), int(meta[rows[e]]["dataset_to_index"]))
+    ]
+
+
+def test_evaluate_policy_on_dataset_against_direct_computation(distinct_policies):
+    """``baseline_l1`` and ``action_l1`` equal |prediction - truth| averaged over the real steps only (frame f's
+    chunk is steps f..f+7 of its episode; steps past the end are padding and must not count)."""
+    import numpy as np
+    from torch.utils.data import default_collate
+
+    policy, pre, post, ds = distinct_policies("vqvae")
+    result = evaluate_policy_on_dataset(policy, pre, post, ds, episodes=[6, 7], batch_size=8)
+    assert result["frames"] == 32 and result["episodes"] == [6, 7] and result["invalid_chunks"] == 0
+    assert result["decode_steps_per_chunk"] == 7
+    truth = _episode_actions(ds, (6, 7))
     mean = np.asarray(ds.meta.stats[ACTION]["mean"], dtype=np.float64)
-    # Frame f's chunk is steps f .. f+7 of its episode; steps past the episode's end are padding, not scored.
-    steps = np.concatenate([np.abs(actions[ep == e][f : f + 8] - mean) for e in (6, 7) for f in range(16)])
-    assert result["baseline_l1"] == pytest.approx(float(steps.mean()), rel=1e-5)
-    assert result["baseline_l1_per_dim"] == pytest.approx(steps.mean(axis=0).tolist(), rel=1e-5)
-    assert result["action_l1"] > 0
+    frames = _frames_of(ds, (6, 7))
+    predicted = []
+    for i in range(0, len(frames), 8):  # the same frames, in the same batches, through the policy directly
+        batch = default_collate([ds[f] for f in frames[i : i + 8]])
+        predicted.append(post(policy.predict_action_chunk(pre(batch))).double().numpy())
+    predicted = np.concatenate(predicted)  # (32, 8, 7)
+    err, base = [], []
+    for k, (e, f) in enumerate((e, f) for e in (6, 7) for f in range(16)):
+        real = truth[e][f : f + 8]  # (<= 8, 7): only the steps inside the episode
+        err.append(np.abs(predicted[k, : len(real)] - real))
+        base.append(np.abs(mean - real))
+    err, base = np.concatenate(err), np.concatenate(base)
+    assert len(err) == sum(min(8, 16 - f) for f in range(16)) * 2  # 200 real steps of 256
+    assert result["baseline_l1"] == pytest.approx(float(base.mean()), rel=1e-5)
+    assert result["baseline_l1_per_dim"] == pytest.approx(base.mean(axis=0).tolist(), rel=1e-5)
+    assert result["action_l1"] == pytest.approx(float(err.mean()), rel=1e-5)
+    assert result["action_l1_per_dim"] == pytest.approx(err.mean(axis=0).tolist(), rel=1e-5)
+    # Scoring the 56 padded steps too (LeRobot repeats the last action there) would move action_l1 by > 1%.
+    padded = np.concatenate(
+        [np.abs(predicted[k] - truth[e][np.minimum(np.arange(f, f + 8), 15)]) for k, (e, f) in
+         enumerate((e, f) for e in (6, 7) for f in range(16))]
+    )  # fmt: skip
+    assert abs(float(padded.mean()) - float(err.mean())) > 0.01 * float(err.mean())
+
+
+def test_evaluate_token_accuracy_counts_real_tokens_only(distinct_policies):
+    """``token_accuracy`` = correct / real target tokens, against the teacher-forced argmax computed here; FAST's
+    rows have different lengths, so padded positions exist and would change the value if they were counted."""
+    from torch.utils.data import default_collate
+
+    policy, pre, post, ds = distinct_policies("fast")
+    result = evaluate_policy_on_dataset(policy, pre, post, ds, episodes=[5], batch_size=8)
+    frames = _frames_of(ds, (5,))
+    correct = real = everywhere = positions = 0
+    for i in range(0, len(frames), 8):
+        batch = pre(default_collate([ds[f] for f in frames[i : i + 8]]))
+        targets, mask = batch[ACTION_TOKENS].long(), batch["action.token_mask"].bool()
+        expected = policy.action_tokenizer.encode(
+            policy.action_tokenizer.normalize(default_collate([ds[f] for f in frames[i : i + 8]])[ACTION])
+        )
+        assert torch.equal(
+            torch.where(expected.mask, expected.ids, 0),
+            torch.where(mask, targets, 0)[:, : expected.ids.shape[1]],
+        )
+        with torch.no_grad():
+            hit = policy._teacher_forced_logits(batch, targets, mask).argmax(-1) == targets  # (B, L)
+        correct += int(hit[mask].sum())
+        real += int(mask.sum())
+        everywhere += int(hit.sum())
+        positions += mask.numel()
+    assert real < positions and correct > 0  # padding exists and some tokens are right: the test has power
+    assert result["token_accuracy"] == pytest.approx(correct / real, rel=1e-9)
+    assert abs(everywhere / positions - correct / real) > 1e-3
 
 
 def test_unknown_episode_is_named(tiny_policies):
