@@ -44,6 +44,8 @@ from lerobot_salt.envs.simpler import (
 )
 
 OPEN, CLOSED = 1.0, 0.0
+# The expert's phases, in order (``EpisodeRecord.phases`` holds one per step).
+PHASES = ("approach", "descend", "close", "lift", "transport", "lower", "open", "retreat", "hold")
 
 
 # --------------------------------------------------------------------------------------------------------
