@@ -4,11 +4,13 @@ Importing this package registers everything the plugin adds to LeRobot:
 
 - the action-tokenizer processor step (``lerobot_salt.tokenizers.processor``),
 - the ``salt_minivla`` policy (``lerobot_salt.policies.salt_minivla``),
-- the SimplerEnv WidowX env config (``lerobot_salt.envs.simpler``).
+- the SimplerEnv WidowX env config (``lerobot_salt.envs.simpler``),
+- the synthetic world's closed-loop env config ``salt_synthetic`` (``lerobot_salt.envs.synthetic.env``).
 """
 
 __version__ = "0.1.0"
 
 from lerobot_salt.envs import simpler  # noqa: E402, F401  (registers the simpler_widowx env config)
+from lerobot_salt.envs.synthetic import env  # noqa: E402, F401  (registers the salt_synthetic env config)
 from lerobot_salt.policies import salt_minivla  # noqa: E402, F401  (registers the salt_minivla policy)
 from lerobot_salt.tokenizers import processor  # noqa: E402, F401  (registers the processor step)

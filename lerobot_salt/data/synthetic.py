@@ -86,27 +86,30 @@ from lerobot_salt.data.synthetic_motion import (
     STATE_KEY,
     STATE_NAMES,
     _fit_length,
-    _gripper_states,
-    _object_track,
     _rollout,
     _Script,
 )
 from lerobot_salt.data.synthetic_render import render_frames
 from lerobot_salt.data.verbs import VerbLabels
+from lerobot_salt.envs.synthetic.world import GRIPPER_NOISE, run_actions, world_state
 
 __all__ = [
-    "ACTION_KEY", "DIRECTION_WORDS", "FPS", "GENERATOR_VERSION", "IMAGE_KEY", "INSTRUCTION_TEMPLATES", "LOW_Z",
+    "ACTION_KEY", "DIRECTION_WORDS", "EVAL_SEED", "FPS", "GENERATOR_VERSION", "IMAGE_KEY", "INSTRUCTION_TEMPLATES", "LOW_Z",
     "MOTION_ONLY_GROUPS", "PREFIXES", "ROBOT_TYPE", "ROTATION_WORDS", "STATE_KEY", "STATE_NAMES", "SUFFIXES",
     "SYNTHETIC_FILE", "VERB_CLASSES", "VERB_KIND", "VERB_WEIGHTS", "VOCABULARY", "SyntheticConfig",
     "dataset_features", "episode_rng", "episode_verbs", "format_summary", "generate_episode",
-    "generator_config", "instruction_corpus", "make_dataset", "make_instruction", "motion_features",
+    "generator_config", "instruction_corpus", "make_dataset", "make_instruction", "motion_features", "plan_episode",
     "plot_summary", "render_frames", "summarize", "verb_counts", "write_summary",
 ]  # fmt: skip
 
 logger = logging.getLogger(__name__)
 
-# Bump when a change alters the arrays a given seed produces.
-GENERATOR_VERSION = 1
+# Bump when a change alters the arrays a given seed produces. 2: states, object track and frames come from the
+# world executing the scripted actions (the actions and instructions of every seed are those of version 1).
+GENERATOR_VERSION = 2
+# The closed-loop env's evaluation seed (lerobot_salt.envs.synthetic): its episode k draws from
+# episode_rng(EVAL_SEED, k). SyntheticConfig refuses it, so no dataset shares a random stream with evaluation.
+EVAL_SEED = 1_000_000_007
 
 # fmt: off
 # Verb classes (the SALT paper's names) in BridgeV2-like frequency order, with their weights.
@@ -226,6 +229,11 @@ class SyntheticConfig:
             raise ValueError(f"Unknown verb classes {unknown} in `verbs`; valid: {list(VERB_CLASSES)}")
         if not self.verbs:
             raise ValueError("`verbs` is empty: name at least one of " + str(list(VERB_CLASSES)))
+        if self.seed == EVAL_SEED:
+            raise ValueError(
+                f"`seed` {EVAL_SEED} is reserved for the closed-loop env's evaluation episodes "
+                "(lerobot_salt.envs.synthetic): training data must not share their random streams; pick another"
+            )
         if self.num_episodes < 1:
             raise ValueError(f"`num_episodes` must be >= 1. Got {self.num_episodes}.")
         if self.num_episodes < self.min_episodes_per_verb * len(self.verbs):
@@ -374,24 +382,23 @@ def instruction_corpus() -> list[str]:
     return sorted(out)
 
 
-def generate_episode(
-    rng: np.random.Generator, verb: str, cfg: SyntheticConfig | None = None, render: bool = True
+def plan_episode(
+    rng: np.random.Generator, verb: str, cfg: SyntheticConfig | None = None, script_verb: str | None = None
 ) -> dict:
-    """Script, simulate and (optionally) render one episode of ``verb``; pure, no I/O.
+    """Scene, start pose, scripted actions, gripper noise and instruction of one episode; nothing executed.
 
-    Args:
-        rng: the episode's random generator (all randomness is drawn from it).
-        verb: a class of ``VERB_CLASSES``.
-        cfg: lengths, noise, instruction and image settings (default ``SyntheticConfig()``).
-        render: also render the camera frames (``IMAGE_KEY``); without, ~20x faster.
+    The random draws, in order: scene, start pose, speed, script, pose noise, gripper noise (one value per
+    frame), instruction. ``script_verb`` runs another verb's script in ``verb``'s scene (the instruction
+    stays ``verb``'s): how a motion-only sibling's expert is judged in this verb's scene.
 
     Returns:
-        ``observation.state`` (F, 7) float32, ``action`` (F, 7) float32, ``object`` (F, 5) float32 (x, y, z,
-        roll, yaw of the manipulated thing), ``task`` (str), ``verb`` (str), ``scene`` (dict, what the
-        renderer draws) and, with ``render``, ``observation.images.image_0`` (F, H, W, 3) uint8.
+        ``scene`` (dict), ``start`` (6,) float64, ``action`` (F, 7) float32 (pose deltas and the gripper
+        command), ``gripper_noise`` (F + 1,) float64, ``task`` (str), ``verb`` (str).
     """
-    if verb not in _SCRIPTS:
-        raise ValueError(f"Unknown verb {verb!r}; valid: {list(VERB_CLASSES)}")
+    script_verb = script_verb or verb
+    for name in (verb, script_verb):
+        if name not in _SCRIPTS:
+            raise ValueError(f"Unknown verb {name!r}; valid: {list(VERB_CLASSES)}")
     cfg = cfg or SyntheticConfig()
     sc = _sample_scene(rng, verb)
     start = np.concatenate(
@@ -399,21 +406,56 @@ def generate_episode(
     )
     script = _Script(rng, start, speed=rng.uniform(1.0, 1.5))
     script.idle(int(rng.integers(0, 4)))
-    _SCRIPTS[verb](script, sc, rng)
+    _SCRIPTS[script_verb](script, sc, rng)
     script.idle(int(rng.integers(1, 3)))  # come to rest: the last frames show the final state
     segments = _fit_length(script.segments, script, cfg.min_length, cfg.max_length)
     roll = _rollout(segments, start, rng, cfg.noise)
-    grip = _gripper_states(roll["grip"], roll["floor"], rng)
     poses = roll["poses"]  # (F+1, 6)
-    state = np.concatenate([poses[:-1], grip[:-1, None]], axis=1).astype(np.float32)  # (F, 7)
     action = np.concatenate([np.diff(poses, axis=0), roll["grip"][:, None]], axis=1).astype(np.float32)
-    episode = {
-        STATE_KEY: state,
-        ACTION_KEY: action,
-        "object": _object_track(roll, sc)[:-1].astype(np.float32),
-        "task": make_instruction(rng, sc, cfg.paraphrase_prob, cfg.distractor_prob),
+    gripper_noise = rng.normal(0.0, GRIPPER_NOISE, size=len(poses))
+    task = make_instruction(rng, sc, cfg.paraphrase_prob, cfg.distractor_prob)
+    return {
+        "scene": sc, "start": start, ACTION_KEY: action, "gripper_noise": gripper_noise, "task": task,
         "verb": verb,
-        "scene": sc,
+    }  # fmt: skip
+
+
+def generate_episode(
+    rng: np.random.Generator,
+    verb: str,
+    cfg: SyntheticConfig | None = None,
+    render: bool = True,
+    script_verb: str | None = None,
+) -> dict:
+    """Script one episode of ``verb`` (:func:`plan_episode`), execute its actions in the world, render it.
+
+    The world (:class:`lerobot_salt.envs.synthetic.world.World`, the closed-loop env's own) integrates the
+    actions into EE poses and the gripper opening and moves the objects (grasp, carry, push, drag, fall).
+
+    Args:
+        rng: the episode's random generator (all randomness is drawn from it).
+        verb: a class of ``VERB_CLASSES``.
+        cfg: lengths, noise, instruction and image settings (default ``SyntheticConfig()``).
+        render: also render the camera frames (``IMAGE_KEY``); without, ~20x faster.
+        script_verb: execute this verb's script instead (see :func:`plan_episode`).
+
+    Returns:
+        ``observation.state`` (F, 7) float32, ``action`` (F, 7) float32, ``object`` (F, 5) float32 (x, y, z,
+        roll, yaw of the manipulated thing), ``task`` (str), ``verb`` (str), ``scene`` (dict, what the
+        renderer draws), ``start`` (6,) and ``gripper_noise`` (F + 1,) (what the world was started with),
+        and, with ``render``, ``observation.images.image_0`` (F, H, W, 3) uint8.
+    """
+    cfg = cfg or SyntheticConfig()
+    plan = plan_episode(rng, verb, cfg, script_verb)
+    world = run_actions(plan["scene"], plan["start"], plan[ACTION_KEY], plan["gripper_noise"])
+    traj = world.traj
+    state = [
+        world_state(ee, g, n) for ee, g, n in zip(traj.ee, traj.grip, plan["gripper_noise"], strict=True)
+    ]
+    episode = {
+        **plan,
+        STATE_KEY: np.array(state[:-1], dtype=np.float32),  # (F, 7): the last frame is unrecorded
+        "object": np.array(traj.obj[:-1], dtype=np.float32),
     }
     if render:
         episode[IMAGE_KEY] = np.stack([np.asarray(im) for im in render_frames(episode, cfg.image_size)])

@@ -4,8 +4,9 @@ A verb's episode is a script (:class:`_Script`): a list of segments (:class:`_Se
 end-effector pose with a speed profile (``_PROFILES``), an optional height arc and lateral oscillation, and
 holding a gripper command. ``_SCRIPTS`` maps every verb class to the function that builds its segments from a
 scene (see :func:`lerobot_salt.data.synthetic._sample_scene`); :func:`_fit_length` fits the script into the
-configured length, :func:`_rollout` integrates it into poses with smooth AR(1) noise, :func:`_gripper_states`
-gives the measured gripper opening and :func:`_object_track` the manipulated thing's pose.
+configured length and :func:`_rollout` integrates it into poses with smooth AR(1) noise, whose differences (and
+the segments' gripper commands) are the episode's actions. What those actions do to the gripper and the objects
+is not scripted: the world (:mod:`lerobot_salt.envs.synthetic.world`) executes them.
 
 This module also holds the episode schema shared by the renderer and the writer (``FPS``, the feature keys,
 ``STATE_NAMES``) and ``MOTION_ONLY_GROUPS``, the verbs whose scripts share start and end distributions.
@@ -59,8 +60,6 @@ class _Segment:
     start: np.ndarray  # (6,) EE pose at the segment start
     end: np.ndarray  # (6,) EE pose at the segment end
     grip: float  # gripper command during the segment (1 open, 0 closed)
-    floor: float  # how far the fingers can close (object width; 0 when empty)
-    carry: bool  # the object moves with the EE
     profile: str = "minjerk"
     arc: float = 0.0  # extra height at mid-segment (m)
     osc: tuple[float, float] = (0.0, 0.0)  # lateral oscillation (amplitude m, cycles)
@@ -73,19 +72,16 @@ class _Script:
         self.rng, self.speed = rng, speed
         self.pose = start.copy()
         self.segments: list[_Segment] = []
-        self.grip, self.floor, self.carry = 1.0, 0.0, False
+        self.grip = 1.0
 
-    def move(
-        self, xyz=None, rpy=None, steps=5, profile="minjerk", arc=0.0, osc=(0.0, 0.0), carry=None, jitter=True
-    ):
+    def move(self, xyz=None, rpy=None, steps=5, profile="minjerk", arc=0.0, osc=(0.0, 0.0), jitter=True):
         end = self.pose.copy()
         if xyz is not None:
             end[:3] = xyz
         if rpy is not None:
             end[3:] = rpy
         n = steps * self.speed * self.rng.uniform(0.85, 1.15) if jitter else steps
-        carry = self.carry if carry is None else carry
-        seg = _Segment(max(1, round(n)), self.pose, end, self.grip, self.floor, carry, profile, arc, osc)
+        seg = _Segment(max(1, round(n)), self.pose, end, self.grip, profile, arc, osc)
         self.segments.append(seg)
         self.pose = end
 
@@ -94,18 +90,20 @@ class _Script:
             self.move(steps=steps, profile="linear", jitter=False)
 
     def grasp(self, steps: int, width: float) -> None:
-        """Close on an object of ``width`` (fraction of the full opening); it moves with the EE afterwards."""
-        self.grip, self.floor = 0.0, width
+        """Close the gripper where it is, on an object of ``width`` (a fraction of the full opening).
+
+        The world decides whether the fingers hold it; ``width`` only documents the script.
+        """
+        self.grip = 0.0
         self.move(steps=steps, profile="linear")
-        self.carry = True
 
     def release(self, steps: int) -> None:
-        self.grip, self.floor, self.carry = 1.0, 0.0, False
+        self.grip = 1.0
         self.move(steps=steps, profile="linear")
 
     def fist(self, steps: int) -> None:
         """Close the empty gripper (to push with the closed fingers)."""
-        self.grip, self.floor = 0.0, 0.0
+        self.grip = 0.0
         self.move(steps=steps, profile="linear")
 
 
@@ -172,7 +170,7 @@ def _script_push(s, sc, rng):
     s.move(_at(behind, sc["hover"]), steps=6)
     s.move(_at(behind, z), steps=3)
     s.move(_at(sc["o"] - u * r, z), steps=2, profile="linear")
-    s.move(_at(sc["d"] - u * r, z), steps=12, profile="linear", carry=True)  # slow, constant speed
+    s.move(_at(sc["d"] - u * r, z), steps=12, profile="linear")  # slow, constant speed
     _retreat(s, sc["d"], sc)
 
 
@@ -181,7 +179,7 @@ def _script_slide(s, sc, rng):
     s.move(_at(sc["o"], sc["hover"]), steps=6)
     s.move(_at(sc["o"], top), steps=3)
     s.idle(1)
-    s.move(_at(sc["d"], top), steps=5, profile="minjerk", carry=True)  # short, fast, bell-shaped stroke
+    s.move(_at(sc["d"], top), steps=5, profile="minjerk")  # short, fast, bell-shaped stroke
     _retreat(s, sc["d"], sc)
 
 
@@ -191,7 +189,7 @@ def _script_sweep(s, sc, rng):
     s.move(_at(sc["o"] - u * 0.04, sc["hover"]), steps=6)
     s.move(_at(sc["o"] - u * 0.04, z), steps=3)
     osc = (rng.uniform(0.02, 0.035), float(rng.integers(2, 5)))  # >= 3.4 frames per cycle: no aliasing
-    s.move(_at(sc["d"] - u * 0.02, z), steps=16, profile="linear", osc=osc, carry=True)
+    s.move(_at(sc["d"] - u * 0.02, z), steps=16, profile="linear", osc=osc)
     _retreat(s, sc["d"], sc)
 
 
@@ -288,7 +286,7 @@ def _script_close(s, sc, rng):
     s.move(_at(sc["o"] - np.array([0.05, 0.0]), h + 0.03), steps=6)
     s.move(_at(sc["o"] - np.array([0.01, 0.0]), h), steps=3, profile="ease_out")
     s.fist(1)
-    s.move(_at(sc["d"] - np.array([0.01, 0.0]), h), steps=6, profile="ease_in", carry=True)  # shove it shut
+    s.move(_at(sc["d"] - np.array([0.01, 0.0]), h), steps=6, profile="ease_in")  # shove it shut
     s.release(1)
     _retreat(s, sc["d"] - np.array([0.06, 0.0]), sc)
 
@@ -310,7 +308,7 @@ _SCRIPTS: dict[str, Callable[[_Script, dict, np.random.Generator], None]] = {
 
 
 # ----------------------------------------------------------------------------------------------------------
-# From a script to the episode's arrays: length fitting, pose rollout, gripper opening, object track.
+# From a script to the episode's actions: length fitting and pose rollout.
 
 
 def _fit_length(segments: list[_Segment], s: _Script, min_length: int, max_length: int) -> list[_Segment]:
@@ -331,63 +329,23 @@ def _fit_length(segments: list[_Segment], s: _Script, min_length: int, max_lengt
 
 
 def _rollout(segments: list[_Segment], start: np.ndarray, rng: np.random.Generator, noise: float) -> dict:
-    """Integrate segments into F+1 poses (the last one unrecorded), commands and the carry flag."""
-    poses, base, grip, floor, carry = [start[None]], [start[None]], [], [], [False]
+    """Integrate segments into F+1 poses (the last one unrecorded) and the F gripper commands."""
+    poses, grip = [start[None]], []
     for seg in segments:
         tau = np.arange(1, seg.steps + 1) / seg.steps  # (n,)
         s = _PROFILES[seg.profile](tau)
         p = seg.start + s[:, None] * (seg.end - seg.start)  # (n, 6)
         p[:, 2] += seg.arc * np.sin(np.pi * s)
-        base.append(p.copy())
         if seg.osc[0] > 0:
             u = _unit(seg.end[:2] - seg.start[:2])
             lateral = seg.osc[0] * np.sin(2 * np.pi * seg.osc[1] * tau)  # (n,)
             p[:, :2] += lateral[:, None] * np.array([-u[1], u[0]])
         poses.append(p)
         grip += [seg.grip] * seg.steps
-        floor += [seg.floor] * seg.steps
-        carry += [seg.carry] * seg.steps
-    poses, base = np.concatenate(poses), np.concatenate(base)  # (F+1, 6)
+    poses = np.concatenate(poses)  # (F+1, 6)
     # Smooth AR(1) pose noise (the start pose is already random).
     eps = rng.normal(0.0, 1.0, size=poses.shape) * noise * np.array([0.0012] * 3 + [0.006] * 3)
     eps[0] = 0.0
     poses = poses + lfilter([1.0], [1.0, -0.7], eps, axis=0)  # ar[t] = 0.7 ar[t-1] + eps[t]
     poses[:, 2] = np.maximum(poses[:, 2], 0.003)  # fingers stay above the table
-    return {
-        "poses": poses,
-        "base": base,
-        "grip": np.array(grip),
-        "floor": np.array(floor),
-        "carry": np.array(carry),
-    }
-
-
-def _gripper_states(cmd: np.ndarray, floor: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """Measured opening (F+1,): first-order lag toward the command, stalling at the object's width."""
-    g = [1.0]
-    for c, f in zip(cmd.tolist(), floor.tolist(), strict=True):
-        g.append(g[-1] + min(max(max(c, f) - g[-1], -0.55), 0.55))
-    return np.clip(np.array(g) + rng.normal(0.0, 0.004, size=len(g)), 0.0, 1.0)
-
-
-def _object_track(roll: dict, sc: dict) -> np.ndarray:
-    """Object pose (F+1, 5): x, y, z, roll, yaw; it follows the EE's base path while carried, then drops."""
-    base, carry = roll["base"], roll["carry"]
-    rest = {"zipper": sc["height"], "drawer": sc["handle_z"], "pile": 0.002, "cloth": 0.002, "sheet": 0.002}
-    rest = rest.get(sc["kind"], 0.5 * sc["height"])
-    obj = np.zeros((len(base), 5))
-    obj[0] = [sc["o"][0], sc["o"][1], rest, 0.0, 0.0]
-    offset = np.zeros(3)
-    for t in range(1, len(base)):
-        obj[t] = obj[t - 1]
-        if carry[t]:
-            if not carry[t - 1]:
-                offset = obj[t - 1, :3] - base[t - 1, :3]
-            obj[t, :3] = base[t, :3] + offset
-            obj[t, 3] += base[t, 3] - base[t - 1, 3]
-            obj[t, 4] += base[t, 5] - base[t - 1, 5]
-            if sc["kind"] == "drawer":
-                obj[t, 1:3] = obj[0, 1:3]  # a drawer slides along x only
-        else:
-            obj[t, 2] = max(rest, obj[t, 2] - 0.06)  # falls back onto the table
-    return obj
+    return {"poses": poses, "grip": np.array(grip)}

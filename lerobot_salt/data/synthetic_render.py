@@ -1,6 +1,6 @@
 """Rendering of the synthetic episodes' camera frames: a pinhole camera behind and above the robot base.
 
-:func:`render_frames` draws, with PIL polygons, the table, the static scene (goal marker, container, cabinet,
+:class:`Renderer` (and :func:`render_frames`, over an episode) draws, with PIL polygons, the table, the static scene (goal marker, container, cabinet,
 bag, distractors), the manipulated thing at its tracked pose, the EE's shadow, the arm and the two gripper
 fingers, one RGB image per state of an episode from :func:`lerobot_salt.data.synthetic.generate_episode`.
 """
@@ -153,16 +153,28 @@ def _draw_gripper(draw: ImageDraw.ImageDraw, state: np.ndarray, cam: _Camera, si
         draw.line(cam.project(finger), fill=(235, 235, 240), width=max(1, width // 2 + 1))
 
 
-def render_frames(episode: dict, image_size: int) -> Iterator[Image.Image]:
-    """The episode's camera frames as PIL RGB images (one per state)."""
-    sc = episode["scene"]
-    cam = _Camera(image_size, sc["camera"])
-    background = _background(sc, cam, image_size)
-    for state, obj in zip(episode[STATE_KEY], episode["object"], strict=True):
-        im = background.copy()
+class Renderer:
+    """Draws one scene's frames: the static background once, then the moving parts per frame."""
+
+    def __init__(self, sc: dict, image_size: int):
+        self.sc, self.size = sc, image_size
+        self.cam = _Camera(image_size, sc["camera"])
+        self.background = _background(sc, self.cam, image_size)
+
+    def frame(self, state: np.ndarray, obj: np.ndarray) -> Image.Image:
+        """The camera frame for EE/gripper ``state`` (7,) and manipulated thing pose ``obj`` (5,)."""
+        sc, cam = self.sc, self.cam
+        im = self.background.copy()
         draw = ImageDraw.Draw(im)
         shadow = _disc(state[:2], 0.012 + 0.08 * float(state[2]), 0.001, 8)
         draw.polygon(cam.project(shadow), fill=_rgb(0.7 * sc["table"]))
         _draw_object(draw, sc, obj, cam)
-        _draw_gripper(draw, state, cam, image_size)
-        yield im
+        _draw_gripper(draw, state, cam, self.size)
+        return im
+
+
+def render_frames(episode: dict, image_size: int) -> Iterator[Image.Image]:
+    """The episode's camera frames as PIL RGB images (one per state)."""
+    renderer = Renderer(episode["scene"], image_size)
+    for state, obj in zip(episode[STATE_KEY], episode["object"], strict=True):
+        yield renderer.frame(state, obj)

@@ -433,3 +433,46 @@ def test_ready_config_file_parses():
     cfg = draccus.parse(MakeDatasetConfig, config_path=path, args=["--output_dir=/tmp/unused"])
     assert cfg.num_episodes == 500 and cfg.seed == 0 and cfg.image_size == 128
     assert cfg.verbs == list(VERB_CLASSES) and cfg.repo_id == "local/synthetic_bridge"
+
+
+# ----------------------------------------------------------------------------------------------------------
+# Generator version 2 (states from the world) kept the actions and instructions of version 1 bit for bit.
+
+# sha256 (first 16 hex digits) of the float32 action bytes and of the instructions of
+# generate_episode(episode_rng(0, i), verb, render=False) for i = 0..199, computed with GENERATOR_VERSION 1
+# (commit 8d95d46) before the world refactor. Every tokenizer and probe number depends on these only.
+_V1_HASHES = {
+    "put": ("7a17f33c495d33e0", "56f3e6d2cf451d82"), "move": ("bda3161411225fd7", "483b30fa408a67fb"),
+    "pick up": ("c3b38f98accb76d9", "4ba7213cc9d6d623"), "place": ("6c3e631451f5878b", "eddebe0fb9f384cb"),
+    "push": ("00ed2f19e83f456e", "9b637a314b9ed071"), "slide": ("64a41594fb1cfa9e", "652f7ab1196e7073"),
+    "flip": ("c1cc18864e1e7fd5", "0a6ac7ee17f04dc1"), "turn": ("75a8e0e2a4776417", "d96a7db368e87410"),
+    "open": ("379058ed1ccbe32e", "f0ab8dbe6604270c"), "close": ("7acbb5c0218d51d5", "2788a8b942f0bf80"),
+    "sweep": ("89de9289eee58a59", "8ae620f999dbf68c"), "fold": ("33ff261e5397caaa", "e9f6a3063e961d31"),
+    "take": ("38cfd387c10ddec9", "8dfd467a2290d18a"), "remove": ("a087d62d23bbcbfe", "35145d68de4b8539"),
+    "unfold": ("f823cd0156fe81ea", "860fc910387e8a0a"), "reach": ("e9a4bd892c2d142c", "a6da76c315c4fb9a"),
+    "cover": ("f77a6db800ea434e", "d517c7222f6ca38f"), "unzip": ("662aded8ec00c232", "1a69dbe428ee6442"),
+}  # fmt: skip
+
+
+def test_actions_and_instructions_are_those_of_generator_version_1():
+    import hashlib
+
+    from lerobot_salt.data.synthetic import GENERATOR_VERSION, episode_rng
+
+    assert GENERATOR_VERSION == 2
+    got = {}
+    for verb in VERB_CLASSES:
+        actions, tasks = hashlib.sha256(), hashlib.sha256()
+        for i in range(200):
+            ep = generate_episode(episode_rng(0, i), verb, render=False)
+            actions.update(np.ascontiguousarray(ep[ACTION_KEY]).tobytes())
+            tasks.update(ep["task"].encode() + b"\n")
+        got[verb] = (actions.hexdigest()[:16], tasks.hexdigest()[:16])
+    assert got == _V1_HASHES
+
+
+def test_dataset_seed_cannot_be_the_env_eval_seed():
+    from lerobot_salt.data.synthetic import EVAL_SEED
+
+    with pytest.raises(ValueError, match="reserved for the closed-loop env"):
+        SyntheticConfig(seed=EVAL_SEED)

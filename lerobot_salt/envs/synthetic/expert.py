@@ -1,0 +1,197 @@
+"""The generator's scripts as the env's expert, and the measurement of what the success checks accept.
+
+An env episode ``k`` of a verb is :func:`lerobot_salt.data.synthetic.plan_episode` drawn from
+``episode_rng(eval_seed, k)``; its scripted actions are the expert, which idles (zero pose delta, gripper
+command held) after its script until the horizon. :func:`measure` runs, for every verb:
+
+- the verb's own expert (should succeed);
+- each motion-only sibling's expert in this verb's scene (``plan_episode(..., script_verb=sibling)``), judged
+  as this verb (should fail: only the manner tells them apart);
+- a zero policy (all-zero actions) and a random policy (uniform in BridgeV2's action bounds, gripper command
+  0 or 1 at random) (should fail).
+
+Command (the table in docs/closed_loop.md)::
+
+    python -m lerobot_salt.envs.synthetic.expert --episodes_per_verb=200 --output=outputs/closed_loop_expert.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+from lerobot_salt.data.synthetic import (
+    ACTION_KEY,
+    EVAL_SEED,
+    MOTION_ONLY_GROUPS,
+    SyntheticConfig,
+    episode_rng,
+    plan_episode,
+)
+from lerobot_salt.envs.synthetic.success import CHECKS, judge, trajectory_features
+from lerobot_salt.envs.synthetic.world import World
+
+logger = logging.getLogger(__name__)
+
+# Steps per env episode: the generator's longest episode (SyntheticConfig.max_length).
+HORIZON = SyntheticConfig().max_length
+# BridgeV2 robot action bounds, used by the random policy.
+RANDOM_LOW = np.array([-0.05, -0.05, -0.05, -0.25, -0.25, -0.25])
+RANDOM_HIGH = -RANDOM_LOW
+
+Policy = Callable[[int, np.ndarray], np.ndarray]  # (step, observed state (7,)) -> action (7,)
+
+
+def siblings(verb: str) -> tuple[str, ...]:
+    """The other verbs of ``verb``'s motion-only group (empty outside the groups)."""
+    for group in MOTION_ONLY_GROUPS.values():
+        if verb in group:
+            return tuple(v for v in group if v != verb)
+    return ()
+
+
+def expert_actions(plan: dict, horizon: int = HORIZON) -> np.ndarray:
+    """The plan's scripted actions, then idle actions (zero delta, last gripper command) up to ``horizon``."""
+    actions = plan[ACTION_KEY].astype(np.float64)
+    if len(actions) > horizon:
+        raise ValueError(f"expert script has {len(actions)} steps, more than the horizon {horizon}")
+    idle = np.zeros((horizon - len(actions), 7))
+    idle[:, 6] = actions[-1, 6]
+    return np.concatenate([actions, idle])
+
+
+def gripper_noise(plan: dict, eval_seed: int, episode: int, horizon: int = HORIZON) -> np.ndarray:
+    """The measured opening's noise of every frame: the plan's (the dataset's), then a stream of its own."""
+    noise = plan["gripper_noise"]
+    extra = max(0, horizon + 1 - len(noise))
+    more = np.random.default_rng([eval_seed, episode, 1]).normal(0.0, 0.004, size=extra)
+    return np.concatenate([noise, more])
+
+
+def run_policy(plan: dict, policy: Policy, noise: np.ndarray, horizon: int = HORIZON) -> World:
+    """Execute ``policy`` in the plan's world for ``horizon`` steps."""
+    world = World(plan["scene"], plan["start"], noise)
+    for t in range(horizon):
+        world.step(policy(t, world.observed_state()))
+    return world
+
+
+def zero_policy(t: int, state: np.ndarray) -> np.ndarray:
+    """All-zero actions: the EE stays put and the gripper closes."""
+    return np.zeros(7)
+
+
+def random_policy(seed: int) -> Policy:
+    """Uniform actions in BridgeV2's bounds, gripper command 0 or 1 at random."""
+    rng = np.random.default_rng(seed)
+
+    def act(t: int, state: np.ndarray) -> np.ndarray:
+        return np.concatenate([rng.uniform(RANDOM_LOW, RANDOM_HIGH), [float(rng.integers(0, 2))]])
+
+    return act
+
+
+def replay(actions: np.ndarray) -> Policy:
+    """The policy that plays ``actions`` (T, 7) open loop."""
+    return lambda t, state: actions[t]
+
+
+def measure(
+    verbs: list[str], episodes: int, eval_seed: int = EVAL_SEED, horizon: int = HORIZON
+) -> dict[str, dict]:
+    """Success rates per verb of its expert, its siblings' experts, the zero and the random policy.
+
+    Returns:
+        ``{verb: {"expert": {...}, "sibling:<v>": {...}, "zero": {...}, "random": {...}}}``, each with
+        ``episodes``, ``success`` (rate), ``failed`` ({check: count}) and, for the expert, ``features``
+        (per-feature min / 5% / median / 95% / max over its episodes).
+    """
+    out: dict[str, dict] = {}
+    for verb in verbs:
+        runs: dict[str, list[dict]] = {}
+        feats: list[dict] = []
+        for k in range(episodes):
+            plan = plan_episode(episode_rng(eval_seed, k), verb)
+            noise = gripper_noise(plan, eval_seed, k, horizon)
+            sc = plan["scene"]
+            world = run_policy(plan, replay(expert_actions(plan, horizon)), noise, horizon)
+            runs.setdefault("expert", []).append(judge(verb, world.traj, sc))
+            feats.append(trajectory_features(world.traj, sc))
+            for sib in siblings(verb):
+                splan = plan_episode(episode_rng(eval_seed, k), verb, script_verb=sib)
+                sworld = run_policy(splan, replay(expert_actions(splan, horizon)), noise, horizon)
+                runs.setdefault(f"sibling:{sib}", []).append(judge(verb, sworld.traj, splan["scene"]))
+            runs.setdefault("zero", []).append(
+                judge(verb, run_policy(plan, zero_policy, noise, horizon).traj, sc)
+            )
+            rand = run_policy(plan, random_policy(k), noise, horizon)
+            runs.setdefault("random", []).append(judge(verb, rand.traj, sc))
+        out[verb] = {name: _rate(results) for name, results in runs.items()}
+        out[verb]["expert"]["features"] = {
+            key: [round(float(np.quantile([f[key] for f in feats], q)), 4) for q in (0, 0.05, 0.5, 0.95, 1)]
+            for key in feats[0]
+        }
+    return out
+
+
+def _rate(results: list[dict]) -> dict:
+    failed: dict[str, int] = {}
+    for r in results:
+        for name in r["failed"]:
+            failed[name] = failed.get(name, 0) + 1
+    return {
+        "episodes": len(results),
+        "success": sum(r["success"] for r in results) / len(results),
+        "failed": dict(sorted(failed.items(), key=lambda kv: -kv[1])),
+    }
+
+
+def format_measurement(result: dict[str, dict]) -> str:
+    """The measurement as a Markdown table: success (%) of the expert, each sibling's expert, zero, random."""
+    lines = [
+        "| verb | n | expert | siblings' experts judged as this verb | zero | random |",
+        "| --- | ---: | ---: | --- | ---: | ---: |",
+    ]
+    for verb, r in result.items():
+        sibs = ", ".join(
+            f"{name.split(':', 1)[1]} {100 * v['success']:.0f}"
+            for name, v in r.items()
+            if name.startswith("sibling:")
+        )
+        lines.append(
+            f"| {verb} | {r['expert']['episodes']} | {100 * r['expert']['success']:.1f} | {sibs or '-'} | "
+            f"{100 * r['zero']['success']:.1f} | {100 * r['random']['success']:.1f} |"
+        )
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> None:
+    """``python -m lerobot_salt.envs.synthetic.expert``: print (and save) the measurement table."""
+    from lerobot_salt.atomic import atomic_write_json
+
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--episodes_per_verb", type=int, default=50)
+    parser.add_argument(
+        "--verbs", default="all", help="comma-separated verbs, or 'all' (every verb with checks)"
+    )
+    parser.add_argument("--eval_seed", type=int, default=EVAL_SEED)
+    parser.add_argument("--output", default=None, help="write the full result (JSON) here")
+    args = parser.parse_args(argv)
+    from lerobot_salt.envs.synthetic.env import resolve_verbs
+
+    verbs = list(CHECKS) if args.verbs == "all" else resolve_verbs(args.verbs.split(","))
+    start = time.perf_counter()
+    result = measure(verbs, args.episodes_per_verb, args.eval_seed)
+    took = time.perf_counter() - start
+    footer = f"({args.episodes_per_verb} episodes per verb, eval seed {args.eval_seed}, {took:.0f} s)"
+    print(format_measurement(result) + "\n" + footer)  # noqa: T201  (the CLI's output)
+    if args.output:
+        atomic_write_json(args.output, result)
+
+
+if __name__ == "__main__":
+    main()
