@@ -139,7 +139,7 @@ LEADING_FILLERS = frozenset((
     "now", "then", "next", "first", "please", "just", "also", "again", "and", "so", "ok", "okay",
     "finally", "lastly", "gently", "carefully", "slowly", "quickly", "robot", "you", "can", "could",
     "would", "will", "should", "must", "try", "to", "lets", "let's", "let", "us", "i", "we", "want",
-    "need", "go", "ahead",
+    "need", "go", "ahead", "'s",
 ))  # fmt: skip
 PARTICLES = frozenset((
     "up", "down", "on", "in", "into", "onto", "off", "out", "over", "away", "back", "around", "aside",
@@ -150,6 +150,22 @@ PHRASAL_CLASSES = {"pick": "pick up"}
 # Before a later verb form, these mark it as a verb ("the robot should put ...").
 _VERB_MARKERS = frozenset(("to", "should", "will", "can", "must", "please"))
 _JOINED = {v + p: (v, p) for v in VERB_LEXICON for p in PARTICLES}  # "pickup" -> ("pick", "up")
+# After a first word that is also a noun or adjective ("shove", "ease", "plate"), one of these makes it a verb
+# with an object ("shove the cup left"), while a preposition keeps it a noun ("plate on the table").
+OBJECT_STARTS = frozenset((
+    "the", "a", "an", "this", "that", "these", "those", "it", "them", "its", "his", "her", "their", "my",
+    "your", "our", "all", "both", "each", "every", "some", "any", "another", "one", "two", "three", "me",
+))  # fmt: skip
+# Particles of phrasal verbs that are not locative prepositions ("tidy up the table", "spoon out the beans").
+_ADVERB_PARTICLES = frozenset(
+    ("up", "down", "away", "out", "off", "aside", "together", "over", "back", "around")
+)
+# Never an instruction's verb although WordNet also lists them as verbs ("back the car", "top the cake").
+NON_VERBS = PARTICLES | frozenset((
+    "left", "right", "front", "back", "top", "bottom", "middle", "side", "near", "far", "here", "there",
+    "to", "from", "at", "by", "with", "of", "for", "toward", "towards", "inside", "outside", "between",
+    "next", "robot", "gripper", "arm",
+))  # fmt: skip
 
 
 def normalize_instruction(text: str) -> str:
@@ -182,6 +198,60 @@ def _lookup_table():
     return table, frozenset(table.values())
 
 
+@functools.lru_cache(maxsize=1)
+def _wordnet_pos() -> tuple[frozenset[str], frozenset[str]]:
+    """WordNet's English verbs, and its nouns + adjectives (``lemma_index`` of ``spacy-lookups-data``)."""
+    from spacy.lookups import load_lookups
+
+    index = load_lookups("en", ["lemma_index"]).get_table("lemma_index")
+    return frozenset(index["verb"]), frozenset(index["noun"]) | frozenset(index["adj"])
+
+
+def _base(word: str, lemma: str, vocabulary: frozenset[str]) -> str | None:
+    """The word itself when it is a base form in ``vocabulary``, else its lemma when that is.
+
+    The word first: the POS-blind lookup table lemmatizes the verbs "lower" and "lay" as the adjective "low"
+    and the verb "lie"; an imperative's verb is already a base form.
+    """
+    if word in vocabulary:
+        return word
+    return lemma if lemma in vocabulary else None
+
+
+def _open_vocabulary_verb(word: str, lemma: str, after: list[str]) -> str | None:
+    """An imperative's first word outside ``VERB_LEXICON``, as a verb when it can only be one.
+
+    That is: WordNet lists it as a verb, it is not a known non-verb, and it is either only a verb ("scoot the
+    bowl") or followed by an object ("shove the cup left"), possibly after an adverbial particle ("tidy up the
+    table"); a locative preposition keeps a noun a noun ("plate on the table").
+    """
+    if word in NON_VERBS:
+        return None
+    verbs, nouns_adjectives = _wordnet_pos()
+    verb = _base(word, lemma, verbs)
+    if verb is None or verb not in nouns_adjectives:
+        return verb
+    nxt = after[:1]
+    if nxt and nxt[0] in _ADVERB_PARTICLES:
+        nxt = after[1:2]
+    return verb if nxt and nxt[0] in OBJECT_STARTS else None
+
+
+def _causative_verb(words: list[str], lemmas: list[str], start: int) -> str | None:
+    """The bare verb after "let" + object.
+
+    The last verb before the first preposition ("let the spoon fall into the bowl" -> fall), provided an
+    object comes first.
+    """
+    verbs, _ = _wordnet_pos()
+    end = next((j for j in range(start, len(words)) if words[j] in NON_VERBS), len(words))
+    for j in range(end - 1, start, -1):  # never the word right after "let": that is the object
+        verb = None if words[j] in OBJECT_STARTS else _base(words[j], lemmas[j], VERB_LEXICON | verbs)
+        if verb is not None:
+            return merge_verb(verb, words[end] if end < len(words) and words[end] in PARTICLES else None)
+    return None
+
+
 def _lemma(word: str) -> str:
     table, _ = _lookup_table()
     return table.get(word, word)
@@ -201,17 +271,27 @@ def _repair(word: str) -> str | None:
 def verb_from_words(words: list[str], lemmas: list[str] | None = None) -> str | None:
     """The lookup path's rule on normalized words (and their lemmas; looked up when None)."""
     lemmas = [_lemma(w) for w in words] if lemmas is None else [m.lower() for m in lemmas]
-    i = 0
+    i, causative = 0, False
     while i < len(words) and words[i] in LEADING_FILLERS:
+        # "let the spoon fall": "let" + object + verb; "let's" / "let us" / "let me" are only fillers
+        causative = words[i] == "let" and (i + 1 == len(words) or words[i + 1] not in ("'s", "us", "me"))
         i += 1
+    if causative:
+        return _causative_verb(words, lemmas, i)
     for j in range(i, len(words)):
         nxt = words[j + 1] if j + 1 < len(words) else None
         if j == i and words[j] in _JOINED:  # "pickup the cup"
             verb, nxt = _JOINED[words[j]]
-        elif j == i:  # the imperative's verb, possibly misspelt
-            verb = lemmas[j] if lemmas[j] in VERB_LEXICON else _repair(words[j])
-        elif lemmas[j] in VERB_LEXICON and (words[j] != lemmas[j] or words[j - 1] in _VERB_MARKERS):
-            verb = lemmas[j]  # a later inflected or marked verb form: "the robot picks up ..."
+        elif j == i:  # the imperative's verb: a lexicon verb, any verb with an object, or a misspelt verb
+            verb = (
+                _base(words[j], lemmas[j], VERB_LEXICON)
+                or _open_vocabulary_verb(words[j], lemmas[j], words[j + 1 :])
+                or _repair(words[j])
+            )
+        elif (base := _base(words[j], lemmas[j], VERB_LEXICON)) and (
+            words[j] != base or words[j - 1] in _VERB_MARKERS
+        ):
+            verb = base  # a later inflected or marked verb form: "the robot picks up ...", "should lower"
         else:
             continue
         if verb is not None:

@@ -94,6 +94,36 @@ TABLE = [
 ]
 
 
+# Instructions outside VERB_LEXICON and the lemma collisions ("lower" -> the adjective "low", "lay" -> "lie"):
+# the lookup fallback is open-vocabulary for imperatives, yet a noun phrase stays verb-less.
+UNSEEN = [
+    ("shove the cup left", "shove"),
+    ("ease the lid onto the pot", "ease"),
+    ("let the spoon fall into the bowl", "fall"),  # causative "let": the bare verb, as the parser path picks
+    ("let the red spoon fall", "fall"),
+    ("lower the block", "lower"),
+    ("Lower the spatula into the pan", "lower"),
+    ("the robot should lower the block", "lower"),
+    ("the robot lowers the cup", "lower"),
+    ("lay the towel flat", "lay"),
+    ("raise the lid", "raise"),
+    ("scoot the bowl to the right", "scoot"),  # only a verb: no object needed to tell
+    ("yank the drawer open", "yank"),
+    ("tidy up the table", "tidy"),
+    ("spoon out the beans", "spoon"),  # noun and verb: a verb before its object
+    ("hand me the cup", "hand"),
+    ("jiggle the handle", "jiggle"),
+    ("let's put the cup in the sink", "put"),  # "let's" / "let us" stay fillers
+    ("let us open the drawer", "open"),
+    ("plate on the table", None),  # noun and verb: a noun before a preposition
+    ("pot on the stove", None),
+    ("blue cup on the plate", None),
+    ("towel in the sink", None),
+    ("left of the pot", None),
+    ("back of the table", None),
+]
+
+
 @pytest.fixture(scope="module")
 def lookup() -> VerbExtractor:
     extractor = VerbExtractor.load(None)
@@ -109,6 +139,11 @@ def test_table_covers_the_paper_classes():
 
 @pytest.mark.parametrize(("instruction", "expected"), TABLE, ids=[t[0] or repr(t[0]) for t in TABLE])
 def test_lookup_fallback_extracts_the_main_verb(lookup, instruction, expected):
+    assert lookup(instruction) == expected
+
+
+@pytest.mark.parametrize(("instruction", "expected"), UNSEEN, ids=[t[0] for t in UNSEEN])
+def test_lookup_fallback_is_open_vocabulary_for_imperatives(lookup, instruction, expected):
     assert lookup(instruction) == expected
 
 
