@@ -1,5 +1,8 @@
 """SimplerEnv WidowX results from lerobot-eval's ``eval_info.json``: both success rules, Wilson intervals.
 
+The rate helpers (:func:`wilson_interval`, :func:`success_rate`, :class:`Rate`, :func:`plot_rates`,
+:func:`write_report`) are shared with the ``salt_synthetic`` report (:mod:`lerobot_salt.envs.synthetic.report`).
+
 lerobot-eval writes, per task (its ``task_group``), one entry per rollout in ``metrics.successes`` (success
 at any step: LeRobot's rule) and ``metrics.sum_rewards`` (the ``simpler_widowx`` env pays 1.0 only on a
 successful final step: SimplerEnv's rule). Which episode each rollout played follows from the protocol
@@ -167,33 +170,54 @@ def format_table(report: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def plot_success(report: dict[str, Any], path: str | os.PathLike) -> None:
-    """Bar chart of per-task and mean success, both rules, with 95% Wilson intervals, as a PNG."""
+def plot_rates(
+    names: list[str], series: dict[str, list[dict]], title: str, path: str | os.PathLike, ylabel: str = ""
+) -> None:
+    """Grouped bar chart of rates with their 95% Wilson intervals, as a PNG written atomically.
+
+    ``series`` maps a legend label to one ``Rate`` dict per name. Shared by the SimplerEnv and
+    ``salt_synthetic`` reports.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    names = [*report["tasks"], "mean"]
-    rows = [*report["tasks"].values(), report["mean"]]
-    fig, ax = plt.subplots(figsize=(7, 3.5))
-    for offset, rule, label in (
-        (-0.2, "final_step", "final step (SimplerEnv)"),
-        (0.2, "any_step", "any step (LeRobot)"),
-    ):
-        rates = [100 * r[rule]["rate"] for r in rows]
-        errors = [[max(0.0, rate - 100 * r[rule]["ci_low"]) for rate, r in zip(rates, rows, strict=True)],
-                  [max(0.0, 100 * r[rule]["ci_high"] - rate) for rate, r in zip(rates, rows, strict=True)]]  # fmt: skip
-        ax.bar([i + offset for i in range(len(names))], rates, width=0.4, yerr=errors, capsize=3, label=label)
-    ax.set_xticks(range(len(names)), names)
+    width = 0.8 / max(len(series), 1)
+    fig, ax = plt.subplots(figsize=(max(7.0, 0.45 * len(names) * max(len(series), 1)), 3.5))
+    for i, (label, rows) in enumerate(series.items()):
+        offset = (i - (len(series) - 1) / 2) * width
+        rates = [100 * r["rate"] for r in rows]
+        errors = [[max(0.0, rate - 100 * r["ci_low"]) for rate, r in zip(rates, rows, strict=True)],
+                  [max(0.0, 100 * r["ci_high"] - rate) for rate, r in zip(rates, rows, strict=True)]]  # fmt: skip
+        ax.bar(
+            [j + offset for j in range(len(names))], rates, width=width, yerr=errors, capsize=3, label=label
+        )
+    ax.set_xticks(
+        range(len(names)),
+        names,
+        rotation=45 if len(names) > 8 else 0,
+        ha="right" if len(names) > 8 else "center",
+    )
     ax.set_ylim(0, 100)
-    ax.set_ylabel("success (%), 95% Wilson CI")
-    title = f"SimplerEnv WidowX, {report['mean']['final_step']['episodes']} episodes"
-    ax.set_title(title + (" (stand-in assets: not comparable)" if report["note"] else ""), fontsize=9)
+    ax.set_ylabel(ylabel or "success (%), 95% Wilson CI")
+    ax.set_title(title, fontsize=9)
     ax.legend(fontsize=8)
     fig.tight_layout()
     _atomic(Path(path), lambda tmp: fig.savefig(tmp, format="png", dpi=120))
     plt.close(fig)
+
+
+def plot_success(report: dict[str, Any], path: str | os.PathLike) -> None:
+    """Bar chart of per-task and mean success, both rules, with 95% Wilson intervals, as a PNG."""
+    names = [*report["tasks"], "mean"]
+    rows = [*report["tasks"].values(), report["mean"]]
+    title = f"SimplerEnv WidowX, {report['mean']['final_step']['episodes']} episodes"
+    series = {
+        "final step (SimplerEnv)": [r["final_step"] for r in rows],
+        "any step (LeRobot)": [r["any_step"] for r in rows],
+    }
+    plot_rates(names, series, title + (" (stand-in assets: not comparable)" if report["note"] else ""), path)
 
 
 def write_report(report: dict[str, Any], path: str | os.PathLike) -> None:
