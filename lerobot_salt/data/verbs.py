@@ -273,6 +273,8 @@ def verb_from_words(words: list[str], lemmas: list[str] | None = None) -> str | 
     lemmas = [_lemma(w) for w in words] if lemmas is None else [m.lower() for m in lemmas]
     i, causative = 0, False
     while i < len(words) and words[i] in LEADING_FILLERS:
+        if words[i] == "go" and words[i + 1 : i + 2] in (["to"], ["toward"], ["towards"]):
+            return "go"  # "go to the cup" (elsewhere "go" is a filler: "go ahead and put ...")
         # "let the spoon fall": "let" + object + verb; "let's" / "let us" / "let me" are only fillers
         causative = words[i] == "let" and (i + 1 == len(words) or words[i + 1] not in ("'s", "us", "me"))
         i += 1

@@ -115,6 +115,8 @@ UNSEEN = [
     ("jiggle the handle", "jiggle"),
     ("let's put the cup in the sink", "put"),  # "let's" / "let us" stay fillers
     ("let us open the drawer", "open"),
+    ("go to the blue cup", "go"),  # "go" is a filler only before another verb
+    ("go ahead and open the drawer", "open"),
     ("plate on the table", None),  # noun and verb: a noun before a preposition
     ("pot on the stove", None),
     ("blue cup on the plate", None),
