@@ -114,6 +114,31 @@ def labelled_dataset(tmp_path_factory):
     return make_dataset(cfg, root, repo_id="local/probe_test")
 
 
+def _check_probe_numbers(saved: dict, root) -> None:
+    """The CLI's numbers against what its confusion matrix and the dataset's labels give independently.
+
+    Every class count of the fixture is even, so the 2 stratified folds hold the same number of episodes of
+    each class; then the mean over folds of accuracy / per-class accuracy / cross-entropy equals the pooled value.
+    """
+    from collections import Counter
+
+    from lerobot_salt.data.verbs import VerbLabels
+
+    counts = Counter(VerbLabels.load(root).episodes.values())
+    conf = np.asarray(saved["confusion"])
+    classes = saved["classes"]
+    assert conf.sum(axis=1).tolist() == [counts[c] for c in classes]  # rows: true verbs of the labels file
+    assert all(n % 2 == 0 for n in counts.values())
+    p = np.array([counts[c] for c in classes]) / sum(counts.values())
+    assert saved["label_entropy_bits"] == pytest.approx(float(-(p * np.log2(p)).sum()), rel=1e-12)
+    assert saved["accuracy"] == pytest.approx(np.trace(conf) / conf.sum(), rel=1e-12)
+    recall = np.diag(conf) / conf.sum(axis=1)
+    assert saved["recall_per_class"] == pytest.approx(dict(zip(classes, recall.tolist(), strict=True)))
+    assert saved["per_class_accuracy"] == pytest.approx(float(recall.mean()), rel=1e-12)
+    mi = saved["label_entropy_bits"] - saved["cross_entropy_bits"]
+    assert saved["mutual_information_bits"] == pytest.approx(mi, rel=1e-9, abs=1e-12)
+
+
 @pytest.mark.slow
 def test_probe_cli_writes_json_and_confusion_png(labelled_dataset, tmp_path, monkeypatch):
     from lerobot_salt.scripts.probe import probe
@@ -133,6 +158,7 @@ def test_probe_cli_writes_json_and_confusion_png(labelled_dataset, tmp_path, mon
         assert saved["macro_f1"] == result["macro_f1"] and saved["mode"] == mode and saved["n_episodes"] == 30
         assert sorted(saved["classes"]) == ["flip", "open", "push"]
         assert (out / "confusion.png").stat().st_size > 1000
+        _check_probe_numbers(saved, labelled_dataset)
     # Held-out split only: the episodes lerobot-salt-train-tokenizer --dataset.val_fraction=0.5 holds out.
     monkeypatch.setattr(sys, "argv", [
         "lerobot-salt-probe", "--dataset.repo_id=local/probe_test", f"--dataset.root={labelled_dataset}",

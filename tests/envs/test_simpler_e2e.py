@@ -5,6 +5,7 @@ whose output is ``action`` (7,) evaluates the same way; the salt_minivla e2e is 
 checkpoint.
 """
 
+import numpy as np
 import pytest
 import torch
 from lerobot.configs.types import FeatureType, PolicyFeature
@@ -15,6 +16,20 @@ from lerobot.policies.factory import make_pre_post_processors
 from lerobot_salt.scripts.simpler_report import SimplerReportConfig, simpler_report
 from tests.envs._lerobot_eval import check_eval_output, run_lerobot_eval
 from tests.envs.conftest import SHARED_ASSETS
+
+
+def check_pc_success(info: dict) -> None:
+    """Every ``pc_success`` of an eval_info.json (per group and overall) is 100 x the mean of the per-episode
+    ``successes`` it reports, and each group holds as many successes as episodes."""
+    by_group: dict[str, list[bool]] = {}
+    for entry in info["per_task"]:
+        by_group.setdefault(entry["task_group"], []).extend(entry["metrics"]["successes"])
+    assert sorted(by_group) == sorted(info["per_group"])
+    for group, successes in by_group.items():
+        assert len(successes) == info["per_group"][group]["n_episodes"]
+        assert info["per_group"][group]["pc_success"] == pytest.approx(100.0 * np.mean(successes)), group
+    every = [s for successes in by_group.values() for s in successes]
+    assert info["overall"]["pc_success"] == pytest.approx(100.0 * np.mean(every))
 
 
 def save_tiny_act(path) -> None:
@@ -58,13 +73,20 @@ def test_lerobot_eval_runs_all_four_tasks(tmp_path):
     save_tiny_act(tmp_path / "act")
     out = tmp_path / "eval"
     tasks = ["spoon", "carrot", "stack", "eggplant"]
-    check_eval_output(run_lerobot_eval(tmp_path / "act", out, task="all"), tasks, episodes=2)
+    info = run_lerobot_eval(tmp_path / "act", out, task="all")
+    check_eval_output(info, tasks, episodes=2)
+    check_pc_success(info)
     report = simpler_report(
         SimplerReportConfig(
             eval_dir=out, task="all", episodes_per_task=2, max_steps=5, asset_dir=str(SHARED_ASSETS)
         )
     )
     assert list(report["tasks"]) == tasks and report["mean"]["final_step"]["episodes"] == 8
+    # The report counts successes rollout by rollout: its any-step rate is LeRobot's pc_success, per task.
+    for task in tasks:
+        any_step = report["tasks"][task]["any_step"]
+        assert any_step["episodes"] == 2
+        assert 100.0 * any_step["rate"] == pytest.approx(info["per_group"][task]["pc_success"]), task
     assert [(e["episode_id"], e["seed"], e["steps"]) for e in report["episodes"][:2]] == [
         (0, 1000, 5),
         (1, 1001, 5),

@@ -223,10 +223,11 @@ def test_lerobot_eval_executes_the_policy_actions(session):
     ckpt = _ckpt(session, RESUME_STEPS)
     policy = SaltMinivlaPolicy.from_pretrained(ckpt)
     pre, post = load_salt_minivla_processors(ckpt, device="cpu")
-    env, replay = SquareEnv(), []
+    env, replay, succeeded = SquareEnv(), [], []
     for _ in range(2):
         obs, _ = env.reset()
         policy.reset()
+        success = False
         for _ in range(env._max_episode_steps):
             batched = {
                 "pixels": {"image_0": obs["pixels"]["image_0"][None]},
@@ -236,9 +237,17 @@ def test_lerobot_eval_executes_the_policy_actions(session):
             with torch.inference_mode():
                 action = post(policy.select_action(pre(batch)))[0].numpy()
             replay.append(action)
-            obs, *_ = env.step(action)
+            obs, _, _, _, info = env.step(action)
+            success = success or bool(info["is_success"])  # LeRobot's rule: success at any step
+        succeeded.append(success)
     assert session.eval_actions.shape == (24, 7)
     np.testing.assert_array_equal(session.eval_actions, np.stack(replay))
+    # Success, per episode and as pc_success, is what the replayed rollouts give.
+    (entry,) = session.eval_info["per_task"]
+    assert [bool(s) for s in entry["metrics"]["successes"]] == succeeded
+    expected = 100.0 * sum(succeeded) / len(succeeded)
+    assert session.eval_info["overall"]["pc_success"] == pytest.approx(expected)
+    assert session.eval_info["per_group"][entry["task_group"]]["pc_success"] == pytest.approx(expected)
 
 
 @pytest.mark.parametrize("kind", ["bin", "fast", "salt"])
@@ -283,6 +292,7 @@ def test_lerobot_eval_runs_salt_minivla_on_every_simpler_task(session, tmp_path)
     rules (SimplerEnv's final step in `sum_rewards`, LeRobot's any step in `successes`)."""
     from tests.envs._lerobot_eval import check_eval_output
     from tests.envs.conftest import SHARED_ASSETS
+    from tests.envs.test_simpler_e2e import check_pc_success
 
     out = tmp_path / "eval_simpler"
     _run(
@@ -305,3 +315,4 @@ def test_lerobot_eval_runs_salt_minivla_on_every_simpler_task(session, tmp_path)
     )
     info = json.loads((out / "eval_info.json").read_text())
     check_eval_output(info, ["carrot", "eggplant", "spoon", "stack"], episodes=1)
+    check_pc_success(info)
