@@ -345,7 +345,21 @@ class VerbExtractor:
         return cls(nlp=nlp, source="spacy_lookup")
 
     def extract(self, instructions: list[str]) -> list[str | None]:
-        """The verb class of each instruction (None: empty or no verb found)."""
+        """The verb class of each instruction (None: empty or no verb found).
+
+        Raises:
+            TypeError: ``instructions`` is one string (iterating it would label each character), or holds
+                something that is not a string.
+        """
+        if isinstance(instructions, str):
+            raise TypeError(
+                f"extract takes a list of instructions, got one str {instructions[:60]!r}: pass [text], or call "
+                "the extractor on it (extractor(text))"
+            )
+        instructions = list(instructions)
+        for k, text in enumerate(instructions):
+            if not isinstance(text, str):
+                raise TypeError(f"instructions[{k}] is {text!r} ({type(text).__name__}), not a str")
         texts = [normalize_instruction(s) for s in instructions]
         if self.source == "spacy_lookup":
             return [
@@ -378,6 +392,12 @@ def label_episodes(
     from lerobot_salt.tokenizers.chunking import split_episodes
 
     indices = sorted(instructions)
+    for i in indices:
+        if not isinstance(instructions[i], str):
+            raise TypeError(
+                f"episode {i}: its instruction is {instructions[i]!r} ({type(instructions[i]).__name__}), not a "
+                "str; give every episode a text instruction (an empty string is dropped as 'empty instruction')"
+            )
     verbs = dict(zip(indices, extractor.extract([instructions[i] for i in indices]), strict=True))
     train, val = split_episodes(indices, val_fraction=val_fraction, seed=seed)
     train_counts = Counter(verbs[i] for i in train if verbs[i] is not None)
@@ -459,5 +479,11 @@ def episode_instructions(root: str | os.PathLike) -> dict[int, str]:
     for path in paths:
         table = pq.read_table(path, columns=["episode_index", "tasks"]).to_pydict()
         for i, tasks in zip(table["episode_index"], table["tasks"], strict=True):
-            out[int(i)] = next((t for t in tasks if t.strip()), "")
+            bad = [t for t in tasks or [] if not isinstance(t, str)]
+            if bad:
+                raise ValueError(
+                    f"{path}: episode {i} has tasks {tasks!r}, with {bad[0]!r} not a string; every task of a "
+                    "LeRobotDataset is a text instruction"
+                )
+            out[int(i)] = next((t for t in tasks or [] if t.strip()), "")
     return out

@@ -149,6 +149,32 @@ def test_lookup_fallback_is_open_vocabulary_for_imperatives(lookup, instruction,
     assert lookup(instruction) == expected
 
 
+def test_bad_instruction_types_are_named_errors(lookup):
+    with pytest.raises(TypeError, match=r"got one str 'put the cup in the sink'.*pass \[text\]"):
+        lookup.extract("put the cup in the sink")  # used to return one None per character
+    assert lookup.extract(t for t in ["put the cup in the sink"]) == ["put"]  # any iterable of str
+    with pytest.raises(TypeError, match=r"instructions\[1\] is None \(NoneType\), not a str"):
+        lookup.extract(["open the drawer", None])
+    with pytest.raises(TypeError, match=r"episode 7: its instruction is None \(NoneType\), not a str"):
+        label_episodes({3: "open the drawer", 7: None}, lookup, min_count=1, n_folds=2)
+
+
+def test_episode_instructions_names_a_non_string_task(tmp_path):
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    path = tmp_path / "meta" / "episodes" / "chunk-000" / "file-000.parquet"
+    path.parent.mkdir(parents=True)
+    tasks = [["  ", "put the cup in the sink"], [], ["open the drawer"]]
+    pq.write_table(pa.table({"episode_index": [0, 1, 2], "tasks": tasks}), path)
+    assert episode_instructions(tmp_path) == {0: "put the cup in the sink", 1: "", 2: "open the drawer"}
+    pq.write_table(pa.table({"episode_index": [0, 1], "tasks": [["open the drawer"], [None]]}), path)
+    with pytest.raises(
+        ValueError, match=r"file-000.parquet: episode 1 has tasks \[None\], with None not a string"
+    ):
+        episode_instructions(tmp_path)
+
+
 def test_sample_instructions_map_to_put_flip_put_turn(lookup):
     from lerobot_salt.data.bridge import iter_tfrecord, parse_example
 
