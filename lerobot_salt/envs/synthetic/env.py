@@ -52,7 +52,7 @@ from lerobot_salt.data.synthetic import (
     plan_episode,
 )
 from lerobot_salt.data.synthetic_render import Renderer
-from lerobot_salt.envs.synthetic.expert import HORIZON, expert_actions, gripper_noise
+from lerobot_salt.envs.synthetic.episodes import HORIZON, expert_actions, gripper_noise
 from lerobot_salt.envs.synthetic.success import CHECKS, judge
 from lerobot_salt.envs.synthetic.world import World
 

@@ -24,21 +24,11 @@ from collections.abc import Callable
 
 import numpy as np
 
-from lerobot_salt.data.synthetic import (
-    ACTION_KEY,
-    EVAL_SEED,
-    MOTION_ONLY_GROUPS,
-    SyntheticConfig,
-    episode_rng,
-    plan_episode,
-)
+from lerobot_salt.data.synthetic import EVAL_SEED, episode_rng, plan_episode
+from lerobot_salt.envs.synthetic.episodes import HORIZON, expert_actions, gripper_noise, siblings
 from lerobot_salt.envs.synthetic.success import CHECKS, judge, trajectory_features
 from lerobot_salt.envs.synthetic.world import World
 
-logger = logging.getLogger(__name__)
-
-# Steps per env episode: the generator's longest episode (SyntheticConfig.max_length).
-HORIZON = SyntheticConfig().max_length
 # BridgeV2 robot action bounds, used by the random policy.
 RANDOM_LOW = np.array([-0.05, -0.05, -0.05, -0.25, -0.25, -0.25])
 RANDOM_HIGH = -RANDOM_LOW
@@ -46,30 +36,7 @@ RANDOM_HIGH = -RANDOM_LOW
 Policy = Callable[[int, np.ndarray], np.ndarray]  # (step, observed state (7,)) -> action (7,)
 
 
-def siblings(verb: str) -> tuple[str, ...]:
-    """The other verbs of ``verb``'s motion-only group (empty outside the groups)."""
-    for group in MOTION_ONLY_GROUPS.values():
-        if verb in group:
-            return tuple(v for v in group if v != verb)
-    return ()
-
-
-def expert_actions(plan: dict, horizon: int = HORIZON) -> np.ndarray:
-    """The plan's scripted actions, then idle actions (zero delta, last gripper command) up to ``horizon``."""
-    actions = plan[ACTION_KEY].astype(np.float64)
-    if len(actions) > horizon:
-        raise ValueError(f"expert script has {len(actions)} steps, more than the horizon {horizon}")
-    idle = np.zeros((horizon - len(actions), 7))
-    idle[:, 6] = actions[-1, 6]
-    return np.concatenate([actions, idle])
-
-
-def gripper_noise(plan: dict, eval_seed: int, episode: int, horizon: int = HORIZON) -> np.ndarray:
-    """The measured opening's noise of every frame: the plan's (the dataset's), then a stream of its own."""
-    noise = plan["gripper_noise"]
-    extra = max(0, horizon + 1 - len(noise))
-    more = np.random.default_rng([eval_seed, episode, 1]).normal(0.0, 0.004, size=extra)
-    return np.concatenate([noise, more])
+logger = logging.getLogger(__name__)
 
 
 def run_policy(plan: dict, policy: Policy, noise: np.ndarray, horizon: int = HORIZON) -> World:
@@ -158,7 +125,7 @@ def format_measurement(result: dict[str, dict]) -> str:
     ]
     for verb, r in result.items():
         sibs = ", ".join(
-            f"{name.split(':', 1)[1]} {100 * v['success']:.0f}"
+            f"{name.split(':', 1)[1]} {100 * v['success']:.1f}"
             for name, v in r.items()
             if name.startswith("sibling:")
         )

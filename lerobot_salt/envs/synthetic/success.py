@@ -115,7 +115,8 @@ CHECKS: dict[str, tuple[Check, ...]] = {
     "reach": (_NOT_GRASPED,
               _c("at_object", "outcome", "ee_object_dist", "<=", 0.025, "EE above the object at the end"),
               _c("close_above", "outcome", "ee_height", "<=", 0.09, "EE within 9 cm of the table"),
-              _c("untouched", "outcome", "start_dist", "<=", 0.01, "the object was not moved")),
+              _c("untouched", "outcome", "start_dist", "<=", 0.02,
+                 "the object was not moved away (the expert nudges it up to 1.4 cm)")),
     "open": (_c("opened", "outcome", "drawer_open", ">=", 0.06, "drawer pulled >= 6 cm open (scripts: 8-13)"),),
     "close": (_c("closed", "outcome", "drawer_open", "<=", 0.015, "drawer within 1.5 cm of closed"),),
     "cover": (_ON_GOAL, _LET_GO, _GRASPED),
@@ -137,7 +138,7 @@ def _bell(speed: np.ndarray) -> float:
     stroke = speed[idx[0] : idx[-1] + 1]
     n = len(stroke)
     if n < 3:
-        return float("inf")  # one or two steps: all peak, no constant-speed stretch
+        return 10.0  # a one- or two-step jerk: nothing like a constant-speed stretch
     lo, hi = n // 4, n - n // 4
     inner, outer = stroke[lo:hi], np.concatenate([stroke[:lo], stroke[hi:]])
     return float(inner.mean() / max(outer.mean(), 1e-9)) if len(outer) else 1.0
