@@ -513,7 +513,9 @@ class FastTokenizer(ActionTokenizer):
         prev = torch.as_tensor(prev_action).detach().to("cpu", torch.float32)
         if prev.ndim != 2 or prev.shape[1] != d:
             raise ValueError(f"prev_action must have shape (B, {d}), got {tuple(prev.shape)}")
-        still = self.normalize(torch.zeros(1, d)).expand(prev.shape[0], d).clone()  # (B, D): raw 0 normalized
         g = list(self.config.gripper_dims)
+        zero = torch.zeros(1, d)
+        zero[:, g] = self.stats.q01[g]  # replaced below; a raw 0 may be outside a gripper's declared range
+        still = self.normalize(zero).expand(prev.shape[0], d).clone()  # (B, D): raw 0 normalized
         still[:, g] = canonicalize(prev, tuple(g))[:, g]
         return still[:, None, :].expand(-1, t, -1).clone()  # (B, T, D)

@@ -15,7 +15,7 @@ from scipy.fft import dct as scipy_dct
 from torch import nn
 
 import lerobot_salt.tokenizers.base as base
-from lerobot_salt.tokenizers import ActionTokenizer, BinConfig, FastConfig, FastTokenizer
+from lerobot_salt.tokenizers import ActionStats, ActionTokenizer, BinConfig, FastConfig, FastTokenizer
 from lerobot_salt.tokenizers.fast import dct_coefficients, inverse_dct
 from tests.tokenizers._data import fitted_tokenizer, normalized_chunks, raw_fitting_data
 
@@ -259,3 +259,13 @@ def test_shipped_cli_configs_decode_into_the_config_classes(name, config_cls):
     assert set(raw) <= {f.name for f in dataclasses.fields(config_cls)}
     cfg = draccus.decode(config_cls, raw)
     assert all(getattr(cfg, k) == v for k, v in raw.items())
+
+
+def test_hold_chunk_with_a_gripper_range_that_excludes_zero():
+    # A raw 0 is outside this gripper's declared range [0.2, 1]: "hold" must not normalize it as a gripper.
+    stats = ActionStats(q01=torch.tensor([-0.1] * 6 + [0.2]), q99=torch.tensor([0.1] * 6 + [1.0]))
+    hold = FastTokenizer(FastConfig(), stats).hold_chunk(
+        torch.tensor([[0.0] * 6 + [1.0], [0.0] * 6 + [-1.0]])
+    )
+    assert hold.shape == (2, 8, 7)
+    assert hold[:, :, :6].abs().max().item() == 0.0 and hold[:, :, 6].tolist() == [[1.0] * 8, [-1.0] * 8]
