@@ -20,7 +20,8 @@ Then:
 A crash inside the ``with`` body leaves ``target`` untouched. A crash while committing leaves the old
 artifact, the new one, or -- only during the few renames into an existing directory -- an incomplete new
 artifact *without its marker* (the old marker is removed first, the new one moved in last), which loaders
-refuse: never a mix of old and new files.
+refuse: never a mix of old and new files. (A later save into that directory is then refused, naming the
+left-over files, until they are removed: without a marker nothing there is provably ours.)
 
 File and directory modes follow the process umask, as a plain ``open()`` / ``mkdir()`` gives them, not the
 0700 / 0600 of ``tempfile`` (and of safetensors' own temp file), so a shared machine's other users can read
@@ -104,7 +105,9 @@ def atomic_directory(
         written = sorted(p.name for p in tmp.iterdir())
         stray = [n for n in written if not (tmp / n).is_file() or not _matches(n, owned)]
         if stray:
-            raise ValueError(f"{kind} save wrote {stray}, which are not among its owned files {sorted(owned)}")
+            raise ValueError(
+                f"{kind} save wrote {stray}, which are not among its owned files {sorted(owned)}"
+            )
         if marker not in written:
             raise ValueError(f"{kind} save did not write its marker file {marker!r}")
         for name in written:  # some writers (safetensors) go through a 0600 temp file of their own
@@ -133,7 +136,9 @@ def _ours_and_foreign(
     names = sorted(p.name for p in target.iterdir() if not p.name.startswith(".partial-"))
     if not check(target):
         return [], names
-    ours = [n for n in names if _matches(n, owned) and (target / n).is_file() and not (target / n).is_symlink()]
+    ours = [
+        n for n in names if _matches(n, owned) and (target / n).is_file() and not (target / n).is_symlink()
+    ]
     return ours, [n for n in names if n not in ours]
 
 
