@@ -18,6 +18,10 @@ ready config, or run on several GPUs::
     accelerate launch --multi_gpu --num_processes=2 -m lerobot_salt.scripts.train_tokenizer ...
     ACCELERATE_USE_CPU=1 torchrun --nproc_per_node=2 -m lerobot_salt.scripts.train_tokenizer ...  # CPU, gloo
 
+An ``--output_dir`` holding an earlier run is refused: continue its checkpoints with ``--resume=true`` (which
+refuses a changed ``--seed``, ``--batch_size``, ``--lr`` or schedule, naming it), or replace a fitted
+artifact with ``--overwrite=true``.
+
 Add ``--push_to_hub=true --repo_id=<user>/<name>`` to upload ``output_dir/tokenizer``. Output: ``tokenizer/``
 (load with ``ActionTokenizer.from_pretrained``), ``metrics.json``, ``training_curves.png``, ``checkpoints/``.
 """

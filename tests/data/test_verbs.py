@@ -278,6 +278,7 @@ def test_label_episodes_filters_splits_and_folds(lookup):
     assert len(labels.episodes) == 185 and len(labels.dropped) == 9
     reasons = Counter(r.split(" ")[0] for r in labels.dropped.values())
     assert reasons == Counter({"verb": 4, "empty": 3, "no": 2})
+    assert labels.drop_counts() == Counter({"below min_count": 4, "empty instruction": 3, "no verb found": 2})
     assert sorted(labels.folds) == sorted(labels.episodes)
     for cls in labels.classes:  # stratified: each class spread evenly over the 5 folds
         per_fold = Counter(f for i, f in labels.folds.items() if labels.episodes[i] == cls)
