@@ -21,6 +21,23 @@ TINY = ["--dataset.num_episodes=40", "--dataset.image_size=32", "--dataset.min_e
         "--policy.steps=4", "--policy.batch_size=4", "--policy.eval_max_frames=16"]  # fmt: skip
 
 
+def _baseline_l1(root, episodes, frames: int, chunk: int = 8) -> float:
+    """Predict-the-mean L1 of the policy report, from the parquet files: ``frames`` evenly spaced frames of the
+    held-out episodes (in episode order), each scored on its chunk's real steps f .. f+7 of its episode."""
+    import numpy as np
+    import pyarrow.dataset as pa_ds
+    import torch
+
+    table = pa_ds.dataset(str(root / "data"), format="parquet").to_table(columns=["action", "episode_index"])
+    actions = np.stack(table.column("action").to_numpy(zero_copy_only=False)).astype(np.float64)
+    ep = table.column("episode_index").to_numpy()
+    mean = np.asarray(json.loads((root / "meta" / "stats.json").read_text())["action"]["mean"])
+    per_frame = [(e, f) for e in sorted(episodes) for f in range(int((ep == e).sum()))]
+    picked = torch.linspace(0, len(per_frame) - 1, frames).round().long().tolist()  # evaluation.py's spacing
+    steps = [np.abs(actions[ep == e][f : f + chunk] - mean) for e, f in (per_frame[i] for i in picked)]
+    return float(np.concatenate(steps).mean())
+
+
 def _run(monkeypatch, *args: str) -> None:
     monkeypatch.setattr(sys, "argv", ["lerobot-salt-demo", *args])
     demo.main()
@@ -65,8 +82,8 @@ def test_demo_runs_every_stage_and_resumes(tmp_path, monkeypatch, capsys):
     report = json.loads((out / "policy" / "report.json").read_text())
     _, heldout = split_episodes(range(40), 0.1, 42)
     assert report["episodes"] == heldout and report["frames"] == 16
-    assert 0.0 <= report["token_accuracy"] <= 1.0
-    assert report["baseline_l1"] > 0 and math.isfinite(report["action_l1"])
+    assert 0.0 <= report["token_accuracy"] <= 1.0 and math.isfinite(report["action_l1"])
+    assert report["baseline_l1"] == pytest.approx(_baseline_l1(out / "dataset", heldout, frames=16), rel=1e-5)
     assert report["train_episodes"] == 36
     assert (
         out / "policy" / "train" / "checkpoints" / "last" / "pretrained_model" / "model.safetensors"
