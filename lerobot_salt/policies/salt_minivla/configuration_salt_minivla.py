@@ -58,7 +58,11 @@ class SaltMinivlaConfig(PreTrainedConfig):
             executes the whole 8-step chunk).
         normalization_mapping: LeRobot normalization per feature type. Actions use QUANTILES with the
             tokenizer's statistics (the one normalization of ``lerobot_salt.tokenizers.normalization``);
-            images are normalized inside the policy per backbone; the state is not an input.
+            images are normalized inside the policy per backbone; the state (an input only with
+            ``use_state``) uses MEAN_STD then.
+        use_state: also feed ``observation.state`` to the LM, as one prefix token (a GELU MLP from the state to
+            the LM width) before the image patches. miniVLA does not (False, the paper recipe); a small policy
+            trained from scratch on a CPU learns its chunks much faster with it (docs/closed_loop.md).
         action_tokenizer: directory or hub id of a tokenizer saved by ``lerobot-salt-train-tokenizer``
             (``bin``, ``fast``, ``vqvae``; a SALT tokenizer is saved as ``vqvae``).
         action_tokenizer_config: *resolved*: the tokenizer's config JSON (its weights are in the policy's
@@ -102,6 +106,9 @@ class SaltMinivlaConfig(PreTrainedConfig):
             "ACTION": NormalizationMode.QUANTILES,
         }
     )
+
+    # Feed observation.state as one extra prefix token (miniVLA: False, images and instruction only).
+    use_state: bool = False
 
     # Action tokenizer (frozen).
     # Directory or hub id of a tokenizer saved by lerobot-salt-train-tokenizer (bin | fast | vqvae; SALT saves as vqvae).
@@ -199,6 +206,9 @@ class SaltMinivlaConfig(PreTrainedConfig):
         if self.dtype == "bfloat16" and self.device == "cpu":
             logger.warning("salt_minivla: dtype=bfloat16 is for GPUs; running on CPU in float32 instead.")
             self.dtype = "float32"
+        if self.use_state and self.normalization_mapping.get("STATE") == NormalizationMode.IDENTITY:
+            # The state token's MLP wants unit-scale inputs (EE metres, radians and a 0..1 gripper are not).
+            self.normalization_mapping = {**self.normalization_mapping, "STATE": NormalizationMode.MEAN_STD}
 
     def validate_features(self) -> None:
         """Require a 1-D action output and the configured camera inputs (at least one)."""
@@ -220,6 +230,18 @@ class SaltMinivlaConfig(PreTrainedConfig):
             raise ValueError(
                 f"image_keys {missing} are not image features of the dataset; available: {available}"
             )
+        if self.use_state:
+            state = self.robot_state_feature
+            if state is None or len(state.shape) != 1:
+                raise ValueError(
+                    "use_state=true needs a 1-D observation.state input feature; the input features are "
+                    f"{ {k: tuple(f.shape) for k, f in (self.input_features or {}).items()} }"
+                )
+
+    @property
+    def state_dim(self) -> int:
+        """Dimension of ``observation.state`` (0 when the policy does not read it)."""
+        return int(self.robot_state_feature.shape[0]) if self.use_state else 0
 
     @property
     def camera_keys(self) -> list[str]:

@@ -41,6 +41,7 @@ from lerobot.utils.constants import (
     ACTION_TOKENS,
     OBS_LANGUAGE_ATTENTION_MASK,
     OBS_LANGUAGE_TOKENS,
+    OBS_STATE,
 )
 from lerobot.utils.device_utils import resolve_safetensors_device
 from safetensors import safe_open
@@ -172,6 +173,8 @@ class SaltMinivlaPolicy(PreTrainedPolicy):
         self._check_context()
         lm_dim = int(self.lm.get_input_embeddings().embedding_dim)
         self.projector = Projector(self.vision.feature_dim, lm_dim, fused=len(towers) > 1)
+        # use_state: the normalized state -> one LM-width token (the projector's gelu-mlp shape).
+        self.state_projector = Projector(config.state_dim, lm_dim, fused=False) if config.use_state else None
 
         if config.freeze_vision_backbone:
             self.vision.requires_grad_(False)
@@ -190,7 +193,12 @@ class SaltMinivlaPolicy(PreTrainedPolicy):
         """The longest sequence (patches + prompt + action tokens) must fit the LM's context window."""
         context = getattr(self.lm.config, "max_position_embeddings", None)
         patches = len(self.config.camera_keys) * self.vision.num_patches
-        longest = patches + self.config.max_prompt_tokens + self.action_vocab.max_tokens
+        longest = (
+            patches
+            + int(self.config.use_state)
+            + self.config.max_prompt_tokens
+            + self.action_vocab.max_tokens
+        )
         if context is not None and longest > context:
             raise ValueError(
                 f"the LM's context is {context} positions but a sample needs up to {longest}: {patches} image "
@@ -327,8 +335,25 @@ class SaltMinivlaPolicy(PreTrainedPolicy):
             out.append(x.float())
         return out
 
+    def _state(self, batch: dict[str, Tensor]) -> Tensor:
+        """The normalized ``observation.state`` (B, D_s) of a ``use_state`` policy, finite and of the right size."""
+        if OBS_STATE not in batch:
+            raise KeyError(
+                f"this policy reads {OBS_STATE!r} (use_state=true) but the batch has only "
+                f"{sorted(k for k in batch if k.startswith('observation'))}"
+            )
+        state = batch[OBS_STATE].float()
+        if state.ndim != 2 or state.shape[1] != self.config.state_dim:
+            raise ValueError(
+                f"{OBS_STATE!r} must be (B, {self.config.state_dim}); got shape {tuple(state.shape)}"
+            )
+        if not bool(torch.isfinite(state).all()):
+            bad = (~torch.isfinite(state)).any(dim=1).nonzero().flatten().tolist()
+            raise ValueError(f"{OBS_STATE!r} has non-finite values in sample(s) {bad} of the batch")
+        return state
+
     def _embed_prefix(self, batch: dict[str, Tensor]) -> tuple[Tensor, Tensor]:
-        """Patches of every camera, then the prompt: embeddings (B, S, H_lm) and attention mask (B, S)."""
+        """[State token,] patches of every camera, then the prompt: embeddings (B, S, H_lm) and mask (B, S)."""
         if OBS_LANGUAGE_TOKENS not in batch:
             raise KeyError(
                 f"batch has no {OBS_LANGUAGE_TOKENS!r}: the preprocessor lacks its salt_minivla_prompt step "
@@ -344,7 +369,9 @@ class SaltMinivlaPolicy(PreTrainedPolicy):
                 "instruction per sample (observation['task'] = a list of B strings) and one image per sample"
             )
         patches = [self.projector(self.vision(img)) for img in images]  # each (B, N, H_lm)
-        vis = torch.cat(patches, dim=1)  # (B, cams * N, H_lm)
+        if self.state_projector is not None:
+            patches.insert(0, self.state_projector(self._state(batch))[:, None])  # (B, 1, H_lm)
+        vis = torch.cat(patches, dim=1)  # (B, [1 +] cams * N, H_lm)
         text_mask = batch[OBS_LANGUAGE_ATTENTION_MASK].bool()  # (B, L_p), left-padded
         text = self.lm.get_input_embeddings()(text_ids).to(vis.dtype)  # (B, L_p, H_lm)
         vis_mask = torch.ones(vis.shape[:2], dtype=torch.bool, device=vis.device)
