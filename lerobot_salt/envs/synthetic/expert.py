@@ -136,6 +136,21 @@ def format_measurement(result: dict[str, dict]) -> str:
     return "\n".join(lines)
 
 
+def format_check_tables(result: dict[str, dict]) -> str:
+    """One Markdown table per verb: its checks, thresholds and the expert's measured feature quantiles."""
+    out = []
+    for verb, r in result.items():
+        feats = r["expert"]["features"]
+        out += [f"#### {verb}", "", "| check | part | feature | pass if | expert min / 5% / median / 95% / max | why |",
+                "| --- | --- | --- | --- | --- | --- |"]  # fmt: skip
+        for c in CHECKS[verb]:
+            q = " / ".join(f"{v:g}" for v in feats[c.feature])
+            threshold = bool(c.threshold) if c.op == "==" else c.threshold
+            out.append(f"| {c.name} | {c.part} | `{c.feature}` | {c.op} {threshold} | {q} | {c.why} |")
+        out.append("")
+    return "\n".join(out)
+
+
 def main(argv: list[str] | None = None) -> None:
     """``python -m lerobot_salt.envs.synthetic.expert``: print (and save) the measurement table."""
     from lerobot_salt.atomic import atomic_write_json
@@ -147,6 +162,7 @@ def main(argv: list[str] | None = None) -> None:
     )
     parser.add_argument("--eval_seed", type=int, default=EVAL_SEED)
     parser.add_argument("--output", default=None, help="write the full result (JSON) here")
+    parser.add_argument("--tables", action="store_true", help="also print one check table per verb")
     args = parser.parse_args(argv)
     from lerobot_salt.envs.synthetic.env import resolve_verbs
 
@@ -155,7 +171,10 @@ def main(argv: list[str] | None = None) -> None:
     result = measure(verbs, args.episodes_per_verb, args.eval_seed)
     took = time.perf_counter() - start
     footer = f"({args.episodes_per_verb} episodes per verb, eval seed {args.eval_seed}, {took:.0f} s)"
-    print(format_measurement(result) + "\n" + footer)  # noqa: T201  (the CLI's output)
+    text = format_measurement(result) + "\n" + footer
+    if args.tables:
+        text += "\n\n" + format_check_tables(result)
+    print(text)  # noqa: T201  (the CLI's output)
     if args.output:
         atomic_write_json(args.output, result)
 

@@ -187,8 +187,8 @@ class World:
         if self.kind == "pile":
             return False
         d = ee[:3] - self.obj[:3]
-        if self.kind == "drawer":  # the handle is a bar across y: x within 8 mm, y within 3 cm
-            if abs(d[0]) > 0.008 or abs(d[1]) > 0.03:
+        if self.kind == "drawer":  # the handle is a bar across y: x within 6 mm, y within 3 cm
+            if abs(d[0]) > 0.006 or abs(d[1]) > 0.03:
                 return False
         elif math.hypot(d[0], d[1]) > xy_tol:
             return False
