@@ -22,8 +22,12 @@ An ``--output_dir`` holding an earlier run is refused: continue its checkpoints 
 refuses a changed ``--seed``, ``--batch_size``, ``--lr`` or schedule, naming it), or replace a fitted
 artifact with ``--overwrite=true``.
 
-Add ``--push_to_hub=true --repo_id=<user>/<name>`` to upload ``output_dir/tokenizer``. Output: ``tokenizer/``
-(load with ``ActionTokenizer.from_pretrained``), ``metrics.json``, ``training_curves.png``, ``checkpoints/``.
+Add ``--push_to_hub=true --hub_repo_id=<user>/<name>`` to upload ``output_dir/tokenizer`` with
+``metrics.json``, ``training_curves.png`` and the run's ``train_config.json`` in one commit (``--hub_revision=<branch>``,
+``--hub_create_pr=true``, ``--hub_commit_message=...``, ``--private=true``). As in LeRobot, ``--dataset.repo_id`` names
+the data and ``--hub_repo_id`` the upload target; the old ``--repo_id`` still works, with a deprecation warning.
+Output: ``tokenizer/`` (load with ``ActionTokenizer.from_pretrained``; its ``README.md`` card carries the rate,
+held-out L1 and code usage), ``metrics.json``, ``training_curves.png``, ``checkpoints/``.
 """
 
 import logging

@@ -85,8 +85,20 @@ def looks_like_local_path(name: str) -> bool:
     return "/" in name and Path(name).parent.is_dir()
 
 
-def resolve_artifact_dir(pretrained: str | os.PathLike, revision: str | None = None) -> Path:
+def resolve_artifact_dir(
+    pretrained: str | os.PathLike,
+    revision: str | None = None,
+    *,
+    cache_dir: str | os.PathLike | None = None,
+    force_download: bool = False,
+    local_files_only: bool = False,
+    token: str | bool | None = None,
+) -> Path:
     """The local directory of a saved artifact: ``pretrained`` itself, or its Hub snapshot.
+
+    A Hub repo id goes through ``huggingface_hub.snapshot_download`` with the given ``revision`` (branch, tag
+    or commit), ``cache_dir``, ``force_download``, ``local_files_only`` and ``token`` (only the ones set are
+    passed; the rest keep the Hub library's defaults, ``HF_HUB_OFFLINE`` included).
 
     Raises:
         FileNotFoundError: ``no such directory`` for a path-like argument that does not exist (never sent to
@@ -106,11 +118,22 @@ def resolve_artifact_dir(pretrained: str | os.PathLike, revision: str | None = N
             f"no such directory: {name} ({path.absolute()}); pass the directory save_pretrained wrote (it holds "
             f"{CONFIG_NAME}) or a Hub repo id 'owner/name' (a path-like argument is never looked up on the Hub)"
         )
+    options = {
+        "cache_dir": cache_dir,
+        "force_download": force_download or None,
+        "local_files_only": local_files_only or None,
+        "token": token,
+    }
     try:
-        return Path(snapshot_download(repo_id=name, revision=revision))
+        return Path(
+            snapshot_download(
+                repo_id=name, revision=revision, **{k: v for k, v in options.items() if v is not None}
+            )
+        )
     except Exception as e:
+        at = f" at revision {revision!r}" if revision else ""
         raise FileNotFoundError(
-            f"{name!r} is not a local directory, and the Hub repo {name!r} could not be fetched "
+            f"{name!r} is not a local directory, and the Hub repo {name!r}{at} could not be fetched "
             f"({type(e).__name__}: {e})"
         ) from e
 
@@ -365,30 +388,30 @@ class ActionTokenizer(nn.Module, abc.ABC):
         """JSON form of the config, with ``type`` first."""
         return {"type": self.config.type, **asdict(self.config)}
 
-    def model_card(self) -> str:
-        """Markdown model card written next to the weights."""
-        c = self.config
-        return (
-            "---\nlibrary_name: lerobot-salt\ntags:\n- lerobot\n- action-tokenizer\n"
-            f"- {c.type}\n---\n\n"
-            f"# {c.type} action tokenizer (lerobot-salt)\n\n"
-            f"- chunk: {c.chunk_size} steps x {c.action_dim} dims; vocab {self.vocab_size}; "
-            f"{self.tokens_per_chunk:.2f} tokens/chunk; {self.bits_per_timestep:.2f} bits/timestep\n\n"
-            "```python\nfrom lerobot_salt.tokenizers import ActionTokenizer\n"
-            "tok = ActionTokenizer.from_pretrained('<this repo or directory>')\n"
-            "ids = tok.encode(tok.normalize(raw_chunks)).ids\n```\n"
-        )
+    def model_card(
+        self,
+        metrics: dict[str, Any] | None = None,
+        train_config: dict[str, Any] | None = None,
+        repo_id: str | None = None,
+        has_curves: bool = False,
+    ) -> ModelCard:
+        """The Hub model card (``lerobot_salt.tokenizers.card.tokenizer_card``): metadata, rate, metrics, usage."""
+        from lerobot_salt.tokenizers.card import tokenizer_card
 
-    def _write(self, directory: Path) -> None:
+        return tokenizer_card(self, metrics, train_config, repo_id=repo_id, has_curves=has_curves)
+
+    def _write(self, directory: Path, card: ModelCard | None = None) -> None:
         """Write weights, config (with the weights' sha256) and card into an existing, empty directory."""
         state = {k: v.detach().cpu().contiguous() for k, v in self.state_dict().items()}
         save_file(state, str(directory / WEIGHTS_NAME))
         config = {**self.config_dict(), HASH_KEY: {WEIGHTS_NAME: file_sha256(directory / WEIGHTS_NAME)}}
         (directory / CONFIG_NAME).write_text(json.dumps(config, indent=2))
-        ModelCard(self.model_card()).save(directory / "README.md")
+        (card if card is not None else self.model_card()).save(directory / "README.md")
 
-    def save_pretrained(self, save_directory: str | os.PathLike) -> Path:
+    def save_pretrained(self, save_directory: str | os.PathLike, card: ModelCard | None = None) -> Path:
         """Write the artifact atomically (``lerobot_salt.atomic.atomic_directory``); ``"."`` works.
+
+        ``card`` replaces the default model card (e.g. one with the run's metrics, see :meth:`model_card`).
 
         Only a previous tokenizer artifact's files (:data:`ARTIFACT_FILES`, beside a ``tokenizer_config.json``
         of a registered type) are replaced; other files in the directory are kept, and a foreign file with one
@@ -399,16 +422,26 @@ class ActionTokenizer(nn.Module, abc.ABC):
             target, owned=ARTIFACT_FILES, marker=CONFIG_NAME, is_ours=is_tokenizer_artifact,
             kind="lerobot-salt action tokenizer",
         ) as tmp:  # fmt: skip
-            self._write(tmp)
+            self._write(tmp, card)
         return target
 
     @classmethod
     def from_pretrained(
-        cls, pretrained: str | os.PathLike, revision: str | None = None, **config_overrides: Any
+        cls,
+        pretrained: str | os.PathLike,
+        revision: str | None = None,
+        *,
+        cache_dir: str | os.PathLike | None = None,
+        force_download: bool = False,
+        local_files_only: bool = False,
+        token: str | bool | None = None,
+        **config_overrides: Any,
     ) -> ActionTokenizer:
         """Load any saved tokenizer from a local directory or a Hub repo id (``user/repo``).
 
-        Called on the base class it dispatches on the saved ``type``; on a subclass it also checks it.
+        Called on the base class it dispatches on the saved ``type``; on a subclass it also checks it. The Hub
+        arguments are those of ``huggingface_hub.snapshot_download`` (``revision``: branch, tag or commit sha)
+        and are ignored for a local directory; other keyword arguments override saved config fields.
 
         Raises:
             FileNotFoundError: no such directory / Hub repo, or no config or weights in it.
@@ -416,7 +449,14 @@ class ActionTokenizer(nn.Module, abc.ABC):
             ArtifactCorruptedError: a sha256 mismatch, weights that do not parse or hold NaN/inf, invalid
                 statistics (see the module docstring).
         """
-        path = resolve_artifact_dir(pretrained, revision)
+        path = resolve_artifact_dir(
+            pretrained,
+            revision,
+            cache_dir=cache_dir,
+            force_download=force_download,
+            local_files_only=local_files_only,
+            token=token,
+        )
         cfg_file, weights = path / CONFIG_NAME, path / WEIGHTS_NAME
         if not cfg_file.is_file():
             raise FileNotFoundError(f"{pretrained}: no {CONFIG_NAME}; is this a lerobot-salt tokenizer?")
@@ -476,15 +516,58 @@ class ActionTokenizer(nn.Module, abc.ABC):
         private: bool | None = None,
         token: str | None = None,
         commit_message: str | None = None,
+        *,
+        revision: str | None = None,
+        create_pr: bool = False,
+        commit_description: str | None = None,
+        extra_files: dict[str, str | os.PathLike] | None = None,
+        card: ModelCard | None = None,
     ) -> str:
-        """Upload the artifact to the Hub; returns the commit URL."""
+        """Upload the artifact to the Hub with ``huggingface_hub``; returns the commit (or PR) URL.
+
+        Args:
+            repo_id: the Hub model repo (``owner/name``), created when missing.
+            private: create the repo as private (an existing repo keeps its visibility).
+            token: a Hub token (None: the logged-in one / ``HF_TOKEN``).
+            commit_message: default ``Upload <type> tokenizer``.
+            revision: the branch to commit to (created from the default branch when missing); None: main.
+            create_pr: open a pull request instead of committing to the branch.
+            commit_description: the commit's (or PR's) description.
+            extra_files: name in the repo -> local file, uploaded in the same commit (``metrics.json``,
+                ``training_curves.png``, ``train_config.json``); a name that collides with an artifact file is
+                refused.
+            card: the model card (default: :meth:`model_card` with this repo id in the load snippet).
+        """
+        extra = {name: Path(p) for name, p in (extra_files or {}).items()}
+        bad = [n for n in extra if not isinstance(n, str) or Path(n).name != n or n in (".", "..")]
+        if bad:
+            raise ValueError(f"extra_files: {bad} are not plain file names (the files go to the repo's root)")
+        clash = sorted(set(extra) & set(ARTIFACT_FILES))
+        if clash:
+            raise ValueError(f"extra_files {clash} would replace the artifact's own files; rename them")
+        missing = [str(p) for p in extra.values() if not p.is_file()]
+        if missing:
+            raise FileNotFoundError(f"extra_files: no such file: {', '.join(missing)}")
         api = HfApi(token=token)
         api.create_repo(repo_id, private=private, exist_ok=True, repo_type="model")
+        upload_options: dict[str, Any] = {}
+        if revision is not None:
+            if not create_pr:
+                api.create_branch(repo_id, branch=revision, exist_ok=True, repo_type="model")
+            upload_options["revision"] = revision
+        if create_pr:
+            upload_options["create_pr"] = True
+        if commit_description is not None:
+            upload_options["commit_description"] = commit_description
         with tempfile.TemporaryDirectory() as tmp:
-            self._write(Path(tmp))
+            self._write(Path(tmp), card if card is not None else self.model_card(repo_id=repo_id))
+            for name, src in extra.items():
+                (Path(tmp) / name).write_bytes(src.read_bytes())
             info = api.upload_folder(
                 repo_id=repo_id,
                 folder_path=tmp,
                 commit_message=commit_message or f"Upload {self.config.type} tokenizer",
+                **upload_options,
             )
-        return str(info)
+        pr_url = getattr(info, "pr_url", None)
+        return str(pr_url) if create_pr and pr_url else str(info)

@@ -38,6 +38,7 @@ import os
 import random
 import shutil
 import tempfile
+import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -70,6 +71,8 @@ CHECKPOINTS_DIR = "checkpoints"
 LAST_LINK = "last"
 TOKENIZER_DIR = "tokenizer"
 METRICS_FILE = "metrics.json"
+CURVES_FILE = "training_curves.png"
+TRAIN_CONFIG_FILE = "train_config.json"
 OPTIMIZER_FILE = "optimizer.safetensors"
 # Options that change the batches or the updates: a resume must keep them (besides --dataset and --tokenizer)
 # to stay bit-exact. --steps may grow; the logging, eval, save and Hub options may change.
@@ -144,19 +147,45 @@ class TrainTokenizerConfig:
     overwrite: bool = False
     # Warn when a group's held-out code perplexity falls below this (codebook collapse guard).
     collapse_perplexity: float = 4.0
-    # Upload output_dir/tokenizer to the Hub as ``repo_id`` when done.
+    # Upload output_dir/tokenizer to the Hub as ``hub_repo_id`` when done, with metrics.json,
+    # training_curves.png (when written) and the run's config as train_config.json, in one commit.
     push_to_hub: bool = False
-    # Hub repo id of the artifact (required with push_to_hub).
+    # Hub repo id of the upload target (required with push_to_hub), as in LeRobot's tokenizer trainer
+    # (``--dataset.repo_id`` names the training data).
+    hub_repo_id: str | None = None
+    # Deprecated spelling of --hub_repo_id (still accepted, with a warning).
     repo_id: str | None = None
     # Create the Hub repo as private.
     private: bool = False
+    # Branch to push to (created when missing; None: the default branch).
+    hub_revision: str | None = None
+    # Open a pull request instead of committing to the branch.
+    hub_create_pr: bool = False
+    # Commit message of the upload (default: "Upload <type> tokenizer").
+    hub_commit_message: str | None = None
 
     def __post_init__(self) -> None:
         if self.output_dir is None:
             raise ValueError("--output_dir is required")
         self.output_dir = Path(self.output_dir)
-        if self.push_to_hub and not self.repo_id:
-            raise ValueError("--push_to_hub=true needs --repo_id=<user/name>")
+        if self.repo_id is not None:
+            if self.hub_repo_id is not None and self.hub_repo_id != self.repo_id:
+                raise ValueError(
+                    f"--repo_id={self.repo_id} and --hub_repo_id={self.hub_repo_id} disagree; pass only "
+                    "--hub_repo_id (the upload target; --repo_id is its deprecated spelling)"
+                )
+            warnings.warn(
+                "--repo_id is deprecated for the upload target: use --hub_repo_id (as LeRobot does; the "
+                "dataset is --dataset.repo_id)",
+                FutureWarning,
+                stacklevel=2,
+            )
+            logger.warning("--repo_id is deprecated: use --hub_repo_id=%s", self.repo_id)
+            self.hub_repo_id = self.repo_id
+        if self.push_to_hub and not self.hub_repo_id:
+            raise ValueError(
+                "--push_to_hub=true needs --hub_repo_id=<user/name> (the deprecated --repo_id works too)"
+            )
         if self.steps < 1 or self.batch_size < 1:
             raise ValueError(f"steps and batch_size must be >= 1, got {self.steps} and {self.batch_size}")
         if self.warmup_steps < 0 or self.lr_decay_steps < 0 or not 0.0 <= self.min_lr_ratio <= 1.0:
@@ -701,13 +730,45 @@ def run(cfg: TrainTokenizerConfig) -> dict[str, Any]:
         warn_on_collapse(final["heldout"], cfg.collapse_perplexity, "final held-out")
     final["train_last"] = history["train"][-1] if history["train"] else {}
     final["history"] = history
-    tokenizer.save_pretrained(out_dir / TOKENIZER_DIR)
+    curves = out_dir / CURVES_FILE
+    has_curves = bool(history["train"] or history["val"])
+    train_config = _config_json(cfg)
+    tokenizer.save_pretrained(
+        out_dir / TOKENIZER_DIR, card=tokenizer.model_card(final, train_config, has_curves=has_curves)
+    )
     atomic_write_json(out_dir / METRICS_FILE, final)
-    if history["train"] or history["val"]:
-        plot_curves(history, out_dir / "training_curves.png")
+    if has_curves:
+        plot_curves(history, curves)
     logger.info("saved %s; held-out %s", out_dir / TOKENIZER_DIR, _short(final.get("heldout", {})))
     if cfg.push_to_hub:
-        url = tokenizer.push_to_hub(cfg.repo_id, private=cfg.private)
-        logger.info("pushed to the Hub: %s", url)
-        final["hub_commit"] = url
+        final["hub_commit"] = push_run(cfg, tokenizer, final, train_config, curves if has_curves else None)
+        logger.info("pushed to the Hub: %s", final["hub_commit"])
     return final
+
+
+def push_run(
+    cfg: TrainTokenizerConfig,
+    tokenizer: ActionTokenizer,
+    metrics: dict[str, Any],
+    train_config: dict[str, Any],
+    curves: Path | None,
+) -> str:
+    """Upload the artifact with ``metrics.json``, the curves and ``train_config.json`` in one commit."""
+    with tempfile.TemporaryDirectory() as tmp:
+        extra = {METRICS_FILE: Path(tmp) / METRICS_FILE, TRAIN_CONFIG_FILE: Path(tmp) / TRAIN_CONFIG_FILE}
+        extra[METRICS_FILE].write_text(json.dumps(metrics, indent=2))
+        extra[TRAIN_CONFIG_FILE].write_text(json.dumps(train_config, indent=2))
+        if curves is not None:
+            extra[CURVES_FILE] = curves
+        card = tokenizer.model_card(
+            metrics, train_config, repo_id=cfg.hub_repo_id, has_curves=curves is not None
+        )
+        return tokenizer.push_to_hub(
+            cfg.hub_repo_id,
+            private=cfg.private,
+            commit_message=cfg.hub_commit_message,
+            revision=cfg.hub_revision,
+            create_pr=cfg.hub_create_pr,
+            extra_files=extra,
+            card=card,
+        )

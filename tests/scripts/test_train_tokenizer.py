@@ -376,10 +376,16 @@ def test_push_to_hub_uploads_the_artifact(dataset_root, tmp_path, monkeypatch):
     assert create == ("create_repo", "someone/bin-tokenizer", True, True, "model")
     assert upload[1] == "someone/bin-tokenizer" and final["hub_commit"].endswith("abc123")
     files = upload[2]
-    assert set(files) == {"tokenizer_config.json", "model.safetensors", "README.md"}
+    # A fitted type has no curves; metrics.json and the run's config go with the artifact in one commit.
+    assert set(files) == {
+        "tokenizer_config.json", "model.safetensors", "README.md", "metrics.json", "train_config.json"
+    }  # fmt: skip
     assert json.loads(files["tokenizer_config.json"])["type"] == "bin"
     assert files["model.safetensors"] == (out / "tokenizer" / "model.safetensors").read_bytes()
-    with pytest.raises(ValueError, match="--repo_id"):
+    pushed_metrics = json.loads(files["metrics.json"])
+    assert pushed_metrics["heldout"] == json.loads((out / "metrics.json").read_text())["heldout"]
+    assert json.loads(files["train_config.json"])["hub_repo_id"] == "someone/bin-tokenizer"
+    with pytest.raises(ValueError, match="--hub_repo_id"):
         tiny_cfg(dataset_root, tmp_path / "x", steps=1, push_to_hub=True)
 
 
