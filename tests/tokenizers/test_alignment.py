@@ -115,7 +115,7 @@ def test_salt_loss_is_vq_loss_plus_lambda_times_align_loss(tiny_lm_dir, weight):
         float(align.detach()) > 1.0
     )  # CE in nats over the tiny LM's 320 words: the two signs differ by >= lambda nats
     torch.testing.assert_close(total, vq_loss + weight * align, rtol=1e-6, atol=1e-7)
-    assert metrics["align_loss"] == pytest.approx(float(align), rel=1e-6)
+    assert metrics["align_loss"] == pytest.approx(float(align.detach()), rel=1e-6)
     (g_total,) = torch.autograd.grad(total, obj.log_gain)
     (g_align,) = torch.autograd.grad(align, obj.log_gain)
     assert abs(float(g_align)) > 1e-4
