@@ -88,7 +88,7 @@ def test_expert_succeeds_on_evaluation_episodes(task, episode_id, stack_env):
     assert all(record.success_per_step[first:]), "success must hold once the object is placed"
     assert [p for i, p in enumerate(record.phases) if i == 0 or p != record.phases[i - 1]] == list(PHASES)
     check_actions(record.actions)
-    assert record.executed == record.actions  # no noise: what was sent is what is recorded
+    np.testing.assert_array_equal(record.executed, record.actions)  # no noise: sent == recorded
 
 
 @pytest.mark.sim
