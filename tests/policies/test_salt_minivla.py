@@ -349,10 +349,9 @@ def test_cached_greedy_decoding_matches_the_full_forward(kind, distinct_policies
         logits = policy._teacher_forced_logits(batch, ids, mask)  # (B, L, K), no cache
     assert _top2_margin(logits, mask) > 1e-4  # the fixture separates ids: equality below is meaningful
     assert torch.equal(torch.where(mask, logits.argmax(-1), 0), ids)
-    # Position ids: the prefix (patches + left-padded prompt) at 0..n-1 over its real tokens, then n, n+1, ...
-    n_real = len(policy.config.camera_keys) * policy.vision.num_patches + batch[
-        OBS_LANGUAGE_ATTENTION_MASK
-    ].sum(1)
+    # Position ids: the prefix ([state,] patches, left-padded prompt) at 0..n-1 over its real tokens, then n, ...
+    patches = len(policy.config.camera_keys) * policy.vision.num_patches + int(policy.config.use_state)
+    n_real = patches + batch[OBS_LANGUAGE_ATTENTION_MASK].sum(1)
     assert len(calls) == ids.shape[1]  # one prefix pass + one pass per emitted token but the last
     assert torch.equal(calls[0].max(dim=1).values, n_real - 1)
     for j, pos in enumerate(calls[1:]):
