@@ -269,9 +269,9 @@ def test_a_policy_with_other_cameras_is_refused_at_startup():
     from lerobot.envs.factory import make_env_pre_post_processors
     from lerobot.policies.act.configuration_act import ACTConfig
 
-    def policy(key):
+    def policy(*keys):
         return ACTConfig(
-            input_features={key: PolicyFeature(FeatureType.VISUAL, (3, 64, 64)),
+            input_features={**{k: PolicyFeature(FeatureType.VISUAL, (3, 64, 64)) for k in keys},
                             "observation.state": PolicyFeature(FeatureType.STATE, (7,))},
             output_features={"action": PolicyFeature(FeatureType.ACTION, (7,))}, device="cpu",
         )  # fmt: skip
@@ -282,6 +282,11 @@ def test_a_policy_with_other_cameras_is_refused_at_startup():
         ValueError, match=r"expects camera inputs \['observation.images.wrist'\].*--rename_map"
     ):
         make_env_pre_post_processors(env_cfg, policy("observation.images.wrist"))
+    # LeRobot's own make_policy check lets this one through (the env's cameras are a subset of its inputs).
+    with pytest.raises(ValueError, match=r"missing \['observation.images.wrist'\].*has 1 camera"):
+        make_env_pre_post_processors(
+            env_cfg, policy("observation.images.image_0", "observation.images.wrist")
+        )
     check_policy_features(
         policy("observation.images.wrist"), ["observation.images.image_0"],
         {"observation.images.image_0": "observation.images.wrist"},
@@ -318,6 +323,49 @@ def test_report_checks_the_log_against_eval_info(tmp_path):
 
 
 # -------------------------------------------------------------------------------- lerobot-eval end to end
+
+
+def test_lerobot_eval_policy_counts_the_final_verdict(tmp_path):
+    """LeRobot's own eval_policy on the env: the expert on even rollouts, zeros on odd ones."""
+    import torch
+    from lerobot.configs.types import FeatureType, PolicyFeature
+    from lerobot.policies.act.configuration_act import ACTConfig
+    from lerobot.policies.act.modeling_act import ACTPolicy
+    from lerobot.processor import PolicyProcessorPipeline
+    from lerobot.processor.converters import policy_action_to_transition, transition_to_policy_action
+    from lerobot.scripts.lerobot_eval import eval_policy
+
+    log = tmp_path / "episodes.jsonl"
+    env_cfg = SaltSyntheticEnvConfig(verbs=["slide"], image_size=32, render_size=32, episode_log=str(log))
+    vec = env_cfg.create_envs(n_envs=2)["slide"][0]
+
+    class ScriptedPolicy(ACTPolicy):
+        def reset(self):
+            self.t, self.plans = 0, None
+
+        def select_action(self, batch):
+            if self.plans is None:  # the envs were reset after the policy
+                self.plans = [e.expert_actions() if e._episode["rollout"] % 2 == 0 else np.zeros((HORIZON, 7))
+                              for e in vec.envs]  # fmt: skip
+            self.t += 1
+            return torch.tensor(np.stack([p[self.t - 1] for p in self.plans]), dtype=torch.float32)
+
+    features = {"observation.environment_state": PolicyFeature(FeatureType.ENV, (7,))}  # never read
+    policy = ScriptedPolicy(ACTConfig(input_features=features, device="cpu", dim_model=8, n_heads=1,
+        dim_feedforward=8, n_encoder_layers=1, n_decoder_layers=1, use_vae=False, chunk_size=1, n_action_steps=1,
+        output_features={"action": PolicyFeature(FeatureType.ACTION, (7,))}))  # fmt: skip
+    identity = PolicyProcessorPipeline(steps=[])
+    actions = PolicyProcessorPipeline(
+        steps=[], to_transition=policy_action_to_transition, to_output=transition_to_policy_action
+    )
+    info = eval_policy(vec, policy, identity, identity, identity, actions, n_episodes=4, start_seed=1000)
+    assert [e["success"] for e in info["per_episode"]] == [True, False, True, False]
+    assert info["aggregated"]["pc_success"] == 50.0
+    records = sorted(read_episode_log(log), key=lambda r: r["rollout"])
+    assert [(r["rollout"], r["episode_id"], r["seed"], r["success"]) for r in records] == [
+        (0, 0, 1000, True), (1, 1, 1001, False), (2, 2, 1002, True), (3, 3, 1003, False)
+    ]  # fmt: skip
+    vec.close()
 
 
 def _tiny_salt_minivla(tmp: Path, tiny_lm_dir: Path) -> Path:

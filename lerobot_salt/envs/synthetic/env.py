@@ -315,10 +315,15 @@ def check_policy_features(policy_cfg: Any, image_keys: list[str], rename_map: di
     provided = sorted((rename_map or {}).get(k, k) for k in image_keys)
     missing = [k for k in wanted if k not in provided]
     if missing:
+        rename = f'--rename_map=\'{{"{image_keys[0]}": "{missing[0]}"}}\''
+        fix = (
+            f"salt_synthetic has {len(provided)} camera(s): evaluate a policy trained on the synthetic dataset"
+            if len(wanted) > len(provided)
+            else f"map the env's camera with {rename} or evaluate a policy trained on the synthetic dataset"
+        )
         raise ValueError(
             f"the policy expects camera inputs {wanted} but --env.type=salt_synthetic provides {provided}: "
-            f"missing {missing}. Train on the synthetic dataset (its camera is {image_keys[0]}) or map the "
-            f'env\'s camera with --rename_map=\'{{"{image_keys[0]}": "{missing[0]}"}}\''
+            f"missing {missing}. Fix: {fix}"
         )
 
 
