@@ -1,4 +1,4 @@
-"""The synthetic tabletop world, stepped from actions: EE integration, gripper lag, grasp, push, drag, fall.
+"""The synthetic tabletop world, stepped from actions: EE integration, gripper lag, grasp, push, drag, drop.
 
 One model serves both the dataset generator (:func:`lerobot_salt.data.synthetic.generate_episode` executes its
 scripted actions here) and the closed-loop env (:mod:`lerobot_salt.envs.synthetic.env` executes a policy's), so
@@ -20,12 +20,17 @@ Per step, with action ``a`` = (dx, dy, dz, droll, dpitch, dyaw, gripper command)
 5. **Contact** of a free rigid object or pile, computed on ``SUBSTEPS`` linear sub-steps of the EE move, the
    gripper modelled as a vertical cylinder of radius ``PUSHER_RADIUS`` from the fingertips up:
 
-   - *push*: fingertips below the object's top (``z < top + 2 mm``) and the cylinder, outside the object at the
-     sub-step start, overlapping it at its end: the object is moved along the EE's horizontal motion until they
-     just touch (no rotation, no friction with the table: it stops when the EE stops);
-   - *drag*: fingertips pressed on the object's top (``top - 5 mm <= z <= top + 15 mm``) and the EE over it
-     (horizontal distance < radius) at the sub-step start: friction carries it with the EE's horizontal motion;
-   - otherwise (e.g. open fingers lowered around the object to grasp it) nothing happens.
+   - *push* (rigid): fingertips below the object's top (``z < top + 2 mm``), the cylinder outside the object at
+     the sub-step start and overlapping it at its end, the EE moving more horizontally than down: the object
+     is moved along the EE's horizontal motion until they just touch (no rotation, no friction with the table:
+     it stops when the EE stops);
+   - *drag* (rigid): fingertips resting on the object's top (``top - 5 mm <= z <= top + 15 mm``, EE within the
+     object's radius) after coming to rest there (a step moving less than ``PRESS_SETTLE``; they stay resting
+     while they remain on it): friction carries it with the EE's horizontal motion;
+   - *plough* (pile): fingers in the heap (below ``PILE_TOP``, within its radius + the cylinder's): the heap
+     moves with the EE's horizontal motion;
+   - otherwise nothing happens: e.g. open fingers lowered around an object straddle it (how it is grasped),
+     and a fast pass over its top does not drag it.
 
    A drawer's handle is pushed along +x (never past closed) by an EE that moves into it from the robot's side.
 
