@@ -396,7 +396,7 @@ def test_lerobot_eval_end_to_end_with_salt_minivla(tmp_path, tiny_lm_dir):
     cmd = [
         sys.executable, "-m", "lerobot.scripts.lerobot_eval", f"--policy.path={ckpt}", "--policy.device=cpu",
         "--env.type=salt_synthetic", "--env.verbs=[push,pick_up]", "--env.image_size=32", "--env.render_size=64",
-        f"--env.episode_log={out / 'episodes.jsonl'}", "--eval.n_episodes=2", "--eval.batch_size=2",
+        "--eval.n_episodes=2", "--eval.batch_size=2",
         f"--output_dir={out}",
     ]  # fmt: skip
     env = {k: v for k, v in os.environ.items() if not k.startswith("PYTEST")}
@@ -404,7 +404,7 @@ def test_lerobot_eval_end_to_end_with_salt_minivla(tmp_path, tiny_lm_dir):
     run = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=900)
     assert run.returncode == 0, run.stderr[-4000:]
     info = json.loads((out / "eval_info.json").read_text())
-    records = read_episode_log(out / "episodes.jsonl")
+    records = read_episode_log(out / "episodes.jsonl")  # the default log: <--output_dir>/episodes.jsonl
     assert sorted(info["per_group"]) == ["pick up", "push"]
     assert sorted((r["verb"], r["rollout"]) for r in records) == [("pick up", 0), ("pick up", 1), ("push", 0),
                                                                     ("push", 1)]  # fmt: skip

@@ -16,8 +16,8 @@ An episode always runs ``max_steps`` steps (default 60, the generator's longest 
 end by :func:`lerobot_salt.envs.synthetic.success.judge`: ``info["is_success"]`` is False before the final step
 and the verdict on it (so lerobot-eval's any-step rule is the final-step rule), the reward 1.0 on the final
 step iff successful. The final info also carries ``outcome_success``, ``manner_success`` and ``failed`` (the
-checks that failed); with ``episode_log`` set, every finished episode appends one JSON line there (verb,
-episode id, rollout, instruction, flags, every check's value).
+checks that failed); every finished episode appends one JSON line to ``episode_log`` (default
+``<lerobot-eval --output_dir>/episodes.jsonl``: verb, episode id, rollout, instruction, flags, every check).
 """
 
 from __future__ import annotations
@@ -55,6 +55,8 @@ from lerobot_salt.data.synthetic_render import Renderer
 from lerobot_salt.envs.synthetic.episodes import HORIZON, expert_actions, gripper_noise
 from lerobot_salt.envs.synthetic.success import CHECKS, judge
 from lerobot_salt.envs.synthetic.world import World
+
+EPISODE_LOG = "episodes.jsonl"  # the per-episode log's name under lerobot-eval's --output_dir ("auto")
 
 logger = logging.getLogger(__name__)
 
@@ -304,6 +306,27 @@ class SyntheticEnv(gym.Env):
             f.write(json.dumps(record) + "\n")
 
 
+def _from_callers(match, depth: int = 6) -> Any:
+    """The first local variable ``(name, value)`` accepted by ``match`` in the ``depth`` frames above the caller.
+
+    How the env reads what lerobot-eval does not pass to an ``EnvConfig`` (its ``--output_dir``, the policy
+    config, ``--rename_map``); None when not found (the env was built some other way).
+    """
+    frame = inspect.currentframe()
+    try:
+        caller = frame.f_back.f_back if frame is not None and frame.f_back is not None else None
+        for _ in range(depth):
+            if caller is None:
+                return None
+            for name, value in caller.f_locals.items():
+                if match(name, value):
+                    return value
+            caller = caller.f_back
+        return None
+    finally:
+        del frame
+
+
 def check_policy_features(policy_cfg: Any, image_keys: list[str], rename_map: dict | None = None) -> None:
     """Refuse a policy whose camera inputs the env does not provide.
 
@@ -333,8 +356,8 @@ class SaltSyntheticEnvConfig(EnvConfig):
     """The synthetic dataset's world, closed loop (docs/closed_loop.md).
 
     Example: ``lerobot-eval --policy.path=<checkpoint> --env.type=salt_synthetic --env.verbs=[put,push]
-    --env.episode_log=outputs/eval/episodes.jsonl --eval.n_episodes=20 --eval.batch_size=1
-    --output_dir=outputs/eval``, then ``lerobot-salt-closed-loop-report --eval_dir=outputs/eval``.
+    --eval.n_episodes=20 --eval.batch_size=1 --output_dir=outputs/eval``, then
+    ``lerobot-salt-closed-loop-report --eval_dir=outputs/eval``.
     """
 
     # Verbs to evaluate, one lerobot-eval task each ("pick_up" or "pick up"); empty or [all]: every verb.
@@ -350,8 +373,9 @@ class SaltSyntheticEnvConfig(EnvConfig):
     max_steps: int = HORIZON
     # JSON file {verb: [template, ...]} replacing the instructions (paraphrases never seen in training).
     instructions: str | None = None
-    # Append one JSON line per finished episode (flags and checks) to this file; the report reads it.
-    episode_log: str | None = None
+    # Append one JSON line per finished episode (flags and checks) to this file; the report reads it. "auto":
+    # <lerobot-eval's --output_dir>/episodes.jsonl when lerobot-eval builds the env, else no log; None: no log.
+    episode_log: str | None = "auto"
     fps: int = FPS
     features: dict[str, PolicyFeature] = field(default_factory=dict)
     features_map: dict[str, str] = field(default_factory=dict)
@@ -396,10 +420,18 @@ class SaltSyntheticEnvConfig(EnvConfig):
 
         if n_envs < 1:
             raise ValueError(f"n_envs must be >= 1, got {n_envs}")
+        if self.episode_log == "auto":
+            eval_cfg = _from_callers(
+                lambda name, v: name == "cfg" and hasattr(v, "output_dir") and hasattr(v, "eval")
+            )
+            self.episode_log = str(Path(eval_cfg.output_dir) / EPISODE_LOG) if eval_cfg is not None else None
+            logger.info(
+                "salt_synthetic episode log: %s", self.episode_log or "none (not run by lerobot-eval)"
+            )
         if self.episode_log and Path(self.episode_log).exists() and Path(self.episode_log).stat().st_size:
             raise FileExistsError(
                 f"--env.episode_log={self.episode_log} already holds episodes (of an earlier run?): appending "
-                "would mix two runs; pass a new path or remove that file"
+                "would mix two runs; pass a new --output_dir or --env.episode_log, or remove that file"
             )
         kwargs = self.gym_kwargs
         out: dict[str, dict[int, gym.vector.VectorEnv]] = {}
@@ -421,22 +453,9 @@ class SaltSyntheticEnvConfig(EnvConfig):
         calling frames, so a policy that needs another camera fails here with a clear message instead of at
         its first step. Called from anywhere else, nothing is checked.
         """
-        frame = inspect.currentframe()
-        policy_cfg, rename_map = None, None
-        try:
-            caller = frame.f_back if frame is not None else None
-            for _ in range(4):
-                if caller is None:
-                    break
-                local = caller.f_locals
-                if policy_cfg is None and "policy_cfg" in local:
-                    policy_cfg = local["policy_cfg"]
-                cfg = local.get("cfg")
-                if rename_map is None and cfg is not None and hasattr(cfg, "rename_map"):
-                    rename_map = cfg.rename_map
-                caller = caller.f_back
-        finally:
-            del frame
+        policy_cfg = _from_callers(lambda name, v: name == "policy_cfg")
+        eval_cfg = _from_callers(lambda name, v: name == "cfg" and hasattr(v, "rename_map"))
+        rename_map = eval_cfg.rename_map if eval_cfg is not None else None
         if policy_cfg is not None:
             check_policy_features(policy_cfg, [f"{OBS_IMAGES}.{IMAGE_KEY}"], rename_map)
         return super().get_env_processors()

@@ -25,8 +25,7 @@ from typing import Any
 
 from lerobot_salt.data.synthetic import MOTION_ONLY_GROUPS
 from lerobot_salt.envs.simpler_report import plot_rates, success_rate, write_report
-
-EPISODE_LOG = "episodes.jsonl"
+from lerobot_salt.envs.synthetic.env import EPISODE_LOG
 
 
 def read_episode_log(path: str | Path) -> list[dict]:
