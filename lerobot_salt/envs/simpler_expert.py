@@ -244,10 +244,22 @@ class ScriptedExpert:
         env: the env it acts in (it reads the scene through ``env.maniskill_env``).
         max_step_m: largest translation per step (BridgeV2's robot bounds: 0.05).
         max_step_rad: largest rotation per step (rotation-vector norm; BridgeV2's bounds: 0.25 per axis).
+        noise: the executed-action noise it will face, if any. Each executed step then leaves the target
+            off the goal by that step's noise, so a phase counts its goal as reached within 3 standard
+            deviations of it (without noise: within 0.1 mm and 1 mrad).
     """
 
-    def __init__(self, env: SimplerWidowXEnv, max_step_m: float = 0.025, max_step_rad: float = 0.2):
+    def __init__(
+        self,
+        env: SimplerWidowXEnv,
+        max_step_m: float = 0.025,
+        max_step_rad: float = 0.2,
+        noise: ActionNoise | None = None,
+    ):
         self.env = env
+        noise = noise or ActionNoise()
+        self._reach_m, self._reach_rad = 1e-4 + 3 * noise.xyz, 1e-3 + 3 * noise.rot
+        self._settle_margin_m = 3 * noise.xyz
         self.task = env.task
         self.params = EXPERT_PARAMS[env.task]
         self.scene = SceneReader(env)
@@ -348,12 +360,12 @@ class ScriptedExpert:
             rot_t, pos_t = self._target
             d_pos = pos_goal - pos_t
             d_rot = _rotvec(rot_goal @ rot_t.T)
-            reached = np.linalg.norm(d_pos) < 1e-4 and np.linalg.norm(d_rot) < 1e-3
+            reached = np.linalg.norm(d_pos) < self._reach_m and np.linalg.norm(d_rot) < self._reach_rad
             if phase.steps:
                 done = self._phase_steps >= phase.steps
             else:
                 _, ee = self.scene.ee_pose()
-                settled = np.linalg.norm(ee - pos_goal) < phase.tolerance
+                settled = np.linalg.norm(ee - pos_goal) < phase.tolerance + self._settle_margin_m
                 done = (reached and settled) or self._phase_steps >= phase.max_steps
             if not done:
                 break

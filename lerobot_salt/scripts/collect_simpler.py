@@ -336,7 +336,7 @@ def collect(cfg: CollectSimplerConfig) -> dict[str, Any]:
         for task in cfg.env.task_names:
             task_index = list(SIMPLER_TASKS).index(task)
             env = _make_env(cfg.env, task)
-            expert = ScriptedExpert(env)
+            expert = ScriptedExpert(env, noise=noise)
             kept = attempts = frames = 0
             failures: Counter = Counter()
             t0 = time.perf_counter()
