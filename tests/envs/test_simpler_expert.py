@@ -93,8 +93,10 @@ def test_expert_succeeds_on_evaluation_episodes(task, episode_id, stack_env):
 
 @pytest.mark.sim
 def test_dart_noise_is_executed_not_recorded(stack_env):
+    noise = ActionNoise(0.004, 0.02)
     rng = np.random.default_rng(3)
-    record = run_episode(stack_env, ScriptedExpert(stack_env), 2, noise=ActionNoise(0.004, 0.02), rng=rng)
+    record = run_episode(stack_env, ScriptedExpert(stack_env, noise=noise), 2, noise=noise, rng=rng)
+    assert record.final_success, record.phases  # the clean actions correct the executed noise
     diff = np.stack(record.executed) - np.stack(record.actions)
     np.testing.assert_allclose(diff[:, :3].std(), 0.004, rtol=0.25)
     np.testing.assert_allclose(diff[:, 3:6].std(), 0.02, rtol=0.25)
