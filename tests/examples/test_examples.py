@@ -61,3 +61,48 @@ def test_quickstart_trains_saves_round_trips_and_probes(synthetic_dataset, tmp_p
     assert sorted(probe["classes"]) == sorted(kept) and probe["n_episodes"] == sum(kept.values())
     assert sum(map(sum, probe["confusion"])) == sum(kept.values())
     assert json.loads((out / "quickstart.json").read_text())["ids"] == summary["ids"]
+
+
+# ------------------------------------------------------------------------------------------ 2: the Hub
+@pytest.fixture(scope="module")
+def trained_vqvae(synthetic_dataset, tmp_path_factory) -> Path:
+    """A tiny VQ-VAE run directory (tokenizer/, metrics.json, training_curves.png) on the synthetic fixture."""
+    import draccus
+
+    from lerobot_salt.tokenizers.training import TrainTokenizerConfig, run
+
+    out = tmp_path_factory.mktemp("vqvae_run")
+    args = [
+        f"--dataset.repo_id={synthetic_dataset.repo_id}", f"--dataset.root={synthetic_dataset.root}",
+        f"--output_dir={out}", "--tokenizer.type=vqvae", "--tokenizer.latent_dim=16", "--tokenizer.codebook_size=16",
+        "--tokenizer.encoder_hidden=[32]", "--steps=8", "--batch_size=4", "--eval_freq=4", "--save_freq=0",
+        "--log_freq=2",
+    ]  # fmt: skip
+    run(draccus.parse(TrainTokenizerConfig, args=args))
+    return out
+
+
+@pytest.mark.parametrize("mode", ["main", "branch", "pr"])
+def test_hub_example_pushes_and_loads_back_by_repo_id(mode, trained_vqvae, fake_hub, tmp_path):
+    flags = {"main": [], "branch": ["--revision=v1"], "pr": ["--create_pr"]}[mode]
+    if mode == "pr":  # a PR needs an existing repo: a first push to main
+        ActionTokenizer.from_pretrained(trained_vqvae / "tokenizer").push_to_hub("someone/vq")
+    out = load_example("2_tokenizer_hub").main(
+        [f"--tokenizer_dir={trained_vqvae / 'tokenizer'}", "--hub_repo_id=someone/vq", "--private",
+         f"--cache_dir={tmp_path / 'cache'}", *flags]
+    )  # fmt: skip
+    assert out["same_ids"] and out["same_state"]
+    assert out["uploaded_extra"] == ["metrics.json", "training_curves.png"]
+    ref = {"main": "main", "branch": "v1", "pr": "refs/pr/1"}[mode]
+    commit = fake_hub.commits[-1]
+    assert commit["ref"] == ref
+    assert commit["files"] == sorted(
+        ["README.md", "model.safetensors", "tokenizer_config.json", "metrics.json", "training_curves.png"]
+    )
+    files = fake_hub.files("someone/vq", ref)
+    assert files["metrics.json"] == (trained_vqvae / "metrics.json").read_bytes()
+    assert files["model.safetensors"] == (trained_vqvae / "tokenizer" / "model.safetensors").read_bytes()
+    heldout_l1 = json.loads((trained_vqvae / "metrics.json").read_text())["heldout"]["l1"]
+    assert f"| {heldout_l1:.4f} |" in files["README.md"].decode()
+    # The download went to the example's --cache_dir.
+    assert list((tmp_path / "cache").glob("models--someone--vq/snapshots/*/model.safetensors"))
