@@ -22,8 +22,9 @@ plate" is a ``put``), traps whose surface verb is another class ("take the spoon
 Schema (BridgeV2 as in ``IPEC-COMMUNITY/bridge_orig_lerobot``, 7-D state without its pad), fps 5:
 
 - ``observation.images.image_0``: uint8 RGB (image_size x image_size), rendered with PIL: a tabletop
-  seen from behind the robot, the arm, the gripper fingers and the objects, which move with the EE while
-  grasped or pushed, so the first and last frames show the goal;
+  seen from behind the robot, the arm, the gripper fingers and the objects, which the world
+  (:mod:`lerobot_salt.envs.synthetic.world`, also the closed-loop env's) grasps, carries, pushes and drops
+  as the scripted actions make it, so the first and last frames show the goal;
 - ``observation.state`` float32[7]: EE x, y, z (m), roll, pitch, yaw (rad), gripper opening in [0, 1];
 - ``action`` float32[7]: ``state[t+1] - state[t]`` on the 6 pose dims (the last action leads to the
   episode's final, unrecorded pose), gripper command in {0 closed, 1 open} that drives the next state;
@@ -43,7 +44,7 @@ classes (put 135, move 80, ..., unzip 5) at 128x128 in ~50 s of CPU (~25 s on tw
 add_frame/save_episode writer needs ~185 s of CPU: see docs/synthetic.md).
 
 Layout: this module is the public entry (config, verb classes, vocabulary, scene sampling, instructions,
-:func:`generate_episode`, :func:`make_dataset`) and re-exports the public names of its siblings:
+:func:`plan_episode`, :func:`generate_episode`, :func:`make_dataset`) and re-exports the public names of its siblings:
 :mod:`lerobot_salt.data.synthetic_motion` (schema keys, motion primitives, verb scripts, rollout),
 :mod:`lerobot_salt.data.synthetic_render` (PIL camera frames) and :mod:`lerobot_salt.data.synthetic_io`
 (fast parquet writer, LeRobot reference writer, summary and plots).
