@@ -106,3 +106,31 @@ def test_hub_example_pushes_and_loads_back_by_repo_id(mode, trained_vqvae, fake_
     assert f"| {heldout_l1:.4f} |" in files["README.md"].decode()
     # The download went to the example's --cache_dir.
     assert list((tmp_path / "cache").glob("models--someone--vq/snapshots/*/model.safetensors"))
+
+
+# ----------------------------------------------------------------------- 3: the step in your pipeline
+def test_processor_step_example_tokens_equal_direct_encoding(trained_vqvae, synthetic_dataset, tmp_path):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    out = load_example("3_processor_step_in_pipeline").main(
+        [f"--tokenizer_dir={trained_vqvae / 'tokenizer'}", f"--dataset_repo_id={synthetic_dataset.repo_id}",
+         f"--dataset_root={synthetic_dataset.root}", f"--output_dir={tmp_path / 'pipe'}", "--batch_size=8",
+         "--num_batches=3"]
+    )  # fmt: skip
+    tok = ActionTokenizer.from_pretrained(trained_vqvae / "tokenizer")
+    ds = LeRobotDataset(
+        synthetic_dataset.repo_id,
+        root=synthetic_dataset.root,
+        delta_timestamps={"action": [i / ds_fps(synthetic_dataset) for i in range(8)]},
+    )
+    raw = torch.stack([ds[i]["action"] for i in range(24)])  # the 3 batches of 8, unshuffled
+    ids = tok.encode(tok.normalize(raw)).ids
+    assert torch.equal(out["first"]["tokens"], ids[:8]) and bool(out["first"]["mask"].all())
+    assert torch.equal(out["usage"], torch.bincount(ids.flatten(), minlength=tok.vocab_size))
+    assert out["reloaded_same"]
+    assert "my_action_pipeline.json" in out["saved"]
+    assert any(name.endswith("salt_action_tokenizer.safetensors") for name in out["saved"])
+
+
+def ds_fps(synthetic_dataset) -> int:
+    return json.loads((synthetic_dataset.root / "meta" / "info.json").read_text())["fps"]
