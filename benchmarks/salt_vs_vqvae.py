@@ -79,6 +79,8 @@ class SaltBenchConfig:
     # LM builder.
     lm_steps: int = 2000
     lm_args: list[str] = field(default_factory=list)
+    # Probe preset (lerobot-salt-probe defaults to the paper's; the table in the README/docs is the fast one's).
+    probe_preset: str = "fast"
     # Extra probe flags.
     probe_args: list[str] = field(default_factory=list)
     # Parallel single-threaded processes.
@@ -180,7 +182,7 @@ class Plan:
         cmd = [
             str(BIN / "lerobot-salt-probe"), "--dataset.repo_id=local/synthetic_bridge", f"--dataset.root={self.data}",
             "--dataset.split=heldout", f"--dataset.val_fraction={c.val_fraction}", f"--output_dir={out}",
-            *c.probe_args,
+            f"--probe.preset={c.probe_preset}", *c.probe_args,
         ]  # fmt: skip
         if name == "continuous":
             cmd.append("--mode=continuous")

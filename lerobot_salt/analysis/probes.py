@@ -1,6 +1,6 @@
 """The verb probe (SALT paper, Sec. 4.2): how much of an episode's verb can be read from its action tokens.
 
-A small Transformer classifier reads the token-id sequence of each episode (every chunk's ids, in time order)
+A Transformer classifier reads the token-id sequence of each episode (every chunk's ids, in time order)
 and predicts the episode's verb class. It is trained with plain cross-entropy on the natural class
 distribution, under 5-fold ``StratifiedKFold`` (seed 42) over episodes; inside each training fold a stratified
 10% is held out for early stopping on its cross-entropy. Reported, as mean and standard error over folds:
@@ -14,7 +14,26 @@ The "continuous" reference reads the raw normalized actions instead (one input v
 reference a tokenizer can approach. Inputs per episode (N chunks, L ids per chunk)::
 
     ids (N, L) --flatten real tokens--> (S,) + slot in chunk (S,) + position (S,)
-        --embed + slot emb + pos emb--> (S, d) --Transformer encoder--> masked mean --> logits (classes)
+        --embed + slot emb + pos emb--> (S, d) --Transformer encoder--> pooled (d) --head--> logits (classes)
+
+Two presets (:data:`PRESETS`, ``ProbeConfig(preset=...)`` / ``--probe.preset=``), every field overridable:
+
+- ``paper``: the SALT paper's probe (appendix): encoder of 4 layers, d_model 128, 8 heads, feed-forward
+  4 x d_model, dropout 0.1 (PyTorch's post-norm ReLU ``TransformerEncoderLayer``), a learned CLS token
+  prepended to the sequence and read by LayerNorm -> ReLU -> Dropout -> Linear; AdamW at lr 1e-4 under
+  ``OneCycleLR`` (stepped per batch over ``max_epochs`` x batches per epoch), batch 32, gradient-norm
+  clipping at 1, <= 100 epochs, patience 15; length-aware batching. ``lerobot-salt-probe``'s default.
+- ``fast``: this project's earlier, much smaller probe (width 32, 2 pre-norm GELU layers, 2 heads, FF
+  2 x d_model, masked mean -> LayerNorm -> Linear; constant lr 3e-3, batch 64, no clipping, <= 40 epochs,
+  patience 6), ~30x cheaper; results bit-identical to the probe before presets existed. The Python
+  default (``ProbeConfig()``), and what the demo and ``benchmarks/salt_vs_vqvae.py`` use.
+
+Length-aware batching (``length_bucketing``; on in ``paper``, off in ``fast``): each epoch's shuffled episodes
+are cut into pools of :data:`BUCKET_POOL_BATCHES` batches, each pool is sorted by sequence length and cut into
+batches, the batch order is shuffled, and every batch (training and evaluation) is trimmed to its own longest
+sequence, so attention is not paid on padding up to the longest episode of the dataset. The masked positions
+never reach a real one, so trimming alone changes outputs only by float noise; the bucketed batch
+*composition* is another sampling of the same epoch.
 
 Axis letters: E episodes, S sequence positions, F input features (continuous mode), Y classes.
 """
@@ -42,24 +61,63 @@ from lerobot_salt.tokenizers.normalization import ActionStats, normalize_actions
 logger = logging.getLogger(__name__)
 
 
+PRESET_NAMES = ("fast", "paper")
+# The architecture and optimisation fields each preset sets (a field given explicitly wins over its preset).
+PRESETS: dict[str, dict[str, Any]] = {
+    "fast": {
+        "d_model": 32, "num_layers": 2, "num_heads": 2, "ff_mult": 2, "dropout": 0.1, "activation": "gelu",
+        "norm_first": True, "pooling": "mean", "head": "norm_linear", "lr": 3e-3, "weight_decay": 0.01,
+        "batch_size": 64, "max_epochs": 40, "patience": 6, "schedule": "constant", "grad_clip": 0.0,
+        "length_bucketing": False,
+    },
+    "paper": {
+        "d_model": 128, "num_layers": 4, "num_heads": 8, "ff_mult": 4, "dropout": 0.1, "activation": "relu",
+        "norm_first": False, "pooling": "cls", "head": "norm_relu_dropout_linear", "lr": 1e-4,
+        "weight_decay": 0.01, "batch_size": 32, "max_epochs": 100, "patience": 15, "schedule": "onecycle",
+        "grad_clip": 1.0, "length_bucketing": True,
+    },
+}  # fmt: skip
+# Length-aware batching: episodes are sorted by length inside pools of this many batches.
+BUCKET_POOL_BATCHES = 16
+
+
 @dataclass
 class ProbeConfig:
-    """Probe model and protocol."""
+    """Probe model and protocol: a preset (``fast`` / ``paper``), any field of which can be overridden.
 
-    # Transformer width, depth and heads (small on purpose: the probe must read the tokens, not memorise).
-    d_model: int = 32
-    num_layers: int = 2
-    num_heads: int = 2
-    dropout: float = 0.1
+    Fields left ``None`` take the preset's value (:data:`PRESETS`) in ``__post_init__``.
+    """
+
+    # fast: this project's small probe (the Python default; demo, benchmark); paper: the SALT paper's probe.
+    preset: str = "fast"
+    # Transformer width, depth, heads, feed-forward width (ff_mult x d_model), dropout.
+    d_model: int | None = None
+    num_layers: int | None = None
+    num_heads: int | None = None
+    ff_mult: int | None = None
+    dropout: float | None = None
+    # Encoder layer: activation (gelu / relu) and pre-norm (true) or post-norm (false, PyTorch's default).
+    activation: str | None = None
+    norm_first: bool | None = None
+    # Sequence read-out: mean (masked mean over real positions) or cls (a learned token prepended).
+    pooling: str | None = None
+    # Classifier on the pooled vector: norm_linear (LayerNorm -> Linear) or norm_relu_dropout_linear.
+    head: str | None = None
     # Episodes longer than this many chunks keep this many, evenly spaced (first and last kept).
     max_chunks: int = 32
     # Optimisation: AdamW, plain cross-entropy (no class weights: the natural class distribution).
-    lr: float = 3e-3
-    weight_decay: float = 0.01
-    batch_size: int = 64
-    max_epochs: int = 40
+    lr: float | None = None
+    weight_decay: float | None = None
+    batch_size: int | None = None
+    max_epochs: int | None = None
     # Stop when the early-stopping cross-entropy has not improved for this many epochs.
-    patience: int = 6
+    patience: int | None = None
+    # Learning-rate schedule: constant, or onecycle (OneCycleLR, max_lr = lr, over max_epochs, per batch).
+    schedule: str | None = None
+    # Gradient-norm clipping (0: none).
+    grad_clip: float | None = None
+    # Length-aware batching (module docstring): batches of similar lengths, each trimmed to its longest.
+    length_bucketing: bool | None = None
     # Cross-validation: StratifiedKFold folds and seed (the paper: 5, 42).
     num_folds: int = 5
     seed: int = 42
@@ -67,6 +125,11 @@ class ProbeConfig:
     early_stopping_fraction: float = 0.1
 
     def __post_init__(self) -> None:
+        if self.preset not in PRESETS:
+            raise ValueError(f"--probe.preset must be one of {PRESET_NAMES}, got {self.preset!r}")
+        for name, value in PRESETS[self.preset].items():
+            if getattr(self, name) is None:
+                setattr(self, name, value)
         if self.num_folds < 2:
             raise ValueError(f"num_folds must be >= 2, got {self.num_folds}")
         if not 0.0 < self.early_stopping_fraction < 0.5:
@@ -75,6 +138,17 @@ class ProbeConfig:
             )
         if self.d_model % self.num_heads:
             raise ValueError(f"d_model {self.d_model} must be divisible by num_heads {self.num_heads}")
+        choices = {
+            "activation": ("gelu", "relu"),
+            "pooling": ("mean", "cls"),
+            "head": ("norm_linear", "norm_relu_dropout_linear"),
+            "schedule": ("constant", "onecycle"),
+        }
+        for name, valid in choices.items():
+            if getattr(self, name) not in valid:
+                raise ValueError(f"--probe.{name} must be one of {valid}, got {getattr(self, name)!r}")
+        if self.grad_clip < 0:
+            raise ValueError(f"--probe.grad_clip must be >= 0 (0: no clipping), got {self.grad_clip}")
 
 
 class ProbeInputs(NamedTuple):
@@ -106,6 +180,9 @@ class ProbeResult:
     recall_per_class: dict[str, float]
     confusion: list[list[int]]
     folds: list[dict[str, float]] = field(default_factory=list)
+    # The probe preset and every resolved setting (ProbeConfig as a dict).
+    preset: str = ""
+    probe_config: dict[str, Any] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
         """Plain JSON form."""
@@ -190,7 +267,7 @@ def _pad(ids: list | None, feats: list | None, slots: list) -> ProbeInputs:
 
 # ------------------------------------------------------------------------------------------------ model
 class ProbeTransformer(nn.Module):
-    """Embeddings (+ slot and position) -> Transformer encoder -> masked mean -> class logits."""
+    """Embeddings (+ slot and position) -> Transformer encoder -> masked mean or CLS -> head -> class logits."""
 
     def __init__(
         self, num_classes: int, cfg: ProbeConfig, vocab_size: int = 0, in_features: int = 0, max_len: int = 512,
@@ -198,24 +275,40 @@ class ProbeTransformer(nn.Module):
     ):  # fmt: skip
         super().__init__()
         d = cfg.d_model
+        self.pooling, self.head_kind = cfg.pooling, cfg.head
         self.embed = nn.Embedding(vocab_size, d) if vocab_size else nn.Linear(in_features, d)
         self.slot = nn.Embedding(num_slots, d)
         self.pos = nn.Embedding(max_len, d)
         layer = nn.TransformerEncoderLayer(
-            d, cfg.num_heads, 2 * d, cfg.dropout, batch_first=True, norm_first=True, activation="gelu"
-        )
+            d, cfg.num_heads, cfg.ff_mult * d, cfg.dropout, batch_first=True, norm_first=cfg.norm_first,
+            activation=cfg.activation,
+        )  # fmt: skip
         self.encoder = nn.TransformerEncoder(layer, cfg.num_layers, enable_nested_tensor=False)
         self.norm = nn.LayerNorm(d)
         self.head = nn.Linear(d, num_classes)
+        if self.head_kind == "norm_relu_dropout_linear":
+            self.head_dropout = nn.Dropout(cfg.dropout)
+        if self.pooling == "cls":
+            # Created last so that the fast preset's parameters draw the same random numbers as before.
+            self.cls = nn.Parameter(torch.randn(1, 1, d) * 0.02)
 
     def forward(self, x: torch.Tensor, slot: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
         """``x`` ids (E, S) or features (E, S, F), ``slot`` (E, S), ``mask`` (E, S) -> logits (E, Y)."""
         pos = torch.arange(x.shape[1], device=x.device)[None]  # (1, S)
         h = self.embed(x) + self.slot(slot) + self.pos(pos)  # (E, S, d)
+        if self.pooling == "cls":
+            h = torch.cat([self.cls.expand(h.shape[0], -1, -1), h], dim=1)  # (E, 1 + S, d)
+            mask = torch.cat([mask.new_ones(mask.shape[0], 1), mask], dim=1)
         h = self.encoder(h, src_key_padding_mask=~mask)
-        m = mask.unsqueeze(-1).to(h.dtype)
-        pooled = (h * m).sum(1) / m.sum(1).clamp_min(1.0)  # (E, d)
-        return self.head(self.norm(pooled))
+        if self.pooling == "cls":
+            pooled = h[:, 0]  # (E, d)
+        else:
+            m = mask.unsqueeze(-1).to(h.dtype)
+            pooled = (h * m).sum(1) / m.sum(1).clamp_min(1.0)  # (E, d)
+        z = self.norm(pooled)
+        if self.head_kind == "norm_relu_dropout_linear":
+            z = self.head_dropout(F.relu(z))
+        return self.head(z)
 
 
 # ------------------------------------------------------------------------------------------------ protocol
@@ -241,15 +334,96 @@ def _select(inputs: ProbeInputs, idx: np.ndarray) -> ProbeInputs:
     )
 
 
-def _logits(model: ProbeTransformer, inputs: ProbeInputs, batch_size: int = 512) -> torch.Tensor:
+def _batch(
+    inputs: ProbeInputs, idx: torch.Tensor, trim: bool
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Rows ``idx`` as model inputs ``(x, slot, mask)``; ``trim`` cuts them to their longest real sequence."""
+    x = inputs.ids if inputs.ids is not None else inputs.features
+    xb, sb, mb = x[idx], inputs.slot[idx], inputs.mask[idx]
+    if trim:
+        s = int(mb.sum(1).max())  # real positions come first in every row (_pad)
+        xb, sb, mb = xb[:, :s], sb[:, :s], mb[:, :s]
+    return xb, sb, mb
+
+
+def length_bucketed_batches(
+    lengths: torch.Tensor, batch_size: int, gen: torch.Generator
+) -> list[torch.Tensor]:
+    """One epoch of batches over ``len(lengths)`` rows, of similar lengths (module docstring).
+
+    A random permutation is cut into pools of ``BUCKET_POOL_BATCHES * batch_size`` rows; each pool is sorted by
+    length (stable) and cut into batches; the order of all batches is shuffled. Every row appears exactly once
+    and the number of batches is ``ceil(len / batch_size)``, as with plain shuffled batches.
+    """
+    perm = torch.randperm(len(lengths), generator=gen)
+    pool = batch_size * BUCKET_POOL_BATCHES
+    batches: list[torch.Tensor] = []
+    for lo in range(0, len(perm), pool):
+        p = perm[lo : lo + pool]
+        batches.extend(p[torch.argsort(lengths[p], stable=True)].split(batch_size))
+    return [batches[i] for i in torch.randperm(len(batches), generator=gen).tolist()]
+
+
+def _logits(
+    model: ProbeTransformer, inputs: ProbeInputs, batch_size: int = 512, length_aware: bool = False
+) -> torch.Tensor:
+    """Eval-mode logits of every row; ``length_aware`` batches rows sorted by length, each trimmed."""
     model.eval()
     x = inputs.ids if inputs.ids is not None else inputs.features
     out = []
     with torch.no_grad():
-        for lo in range(0, x.shape[0], batch_size):
-            sl = slice(lo, lo + batch_size)
-            out.append(model(x[sl], inputs.slot[sl], inputs.mask[sl]))
-    return torch.cat(out)
+        if not length_aware:
+            for lo in range(0, x.shape[0], batch_size):
+                sl = slice(lo, lo + batch_size)
+                out.append(model(x[sl], inputs.slot[sl], inputs.mask[sl]))
+            return torch.cat(out)
+        order = torch.argsort(inputs.mask.sum(1), stable=True)
+        for idx in order.split(batch_size):
+            out.append(model(*_batch(inputs, idx, trim=True)))
+        logits = torch.empty(x.shape[0], out[0].shape[1], dtype=out[0].dtype)
+        logits[order] = torch.cat(out)
+        return logits
+
+
+def make_optimizer(
+    model: nn.Module, cfg: ProbeConfig, steps_per_epoch: int
+) -> tuple[torch.optim.Optimizer, torch.optim.lr_scheduler.LRScheduler | None]:
+    """AdamW at ``cfg.lr``; for ``schedule=onecycle`` also a per-batch ``OneCycleLR``.
+
+    OneCycleLR: max_lr ``cfg.lr`` and PyTorch's defaults otherwise (30% warm-up from lr/25, cosine annealing to
+    lr/25e4, beta1 cycled 0.95 <-> 0.85) over ``max_epochs * steps_per_epoch`` steps (early stopping may end
+    training before the schedule does).
+    """
+    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    if cfg.schedule == "constant":
+        return opt, None
+    sched = torch.optim.lr_scheduler.OneCycleLR(
+        opt, max_lr=cfg.lr, total_steps=cfg.max_epochs * steps_per_epoch
+    )
+    return opt, sched
+
+
+def train_step(
+    model: ProbeTransformer,
+    opt: torch.optim.Optimizer,
+    sched: torch.optim.lr_scheduler.LRScheduler | None,
+    batch: tuple[torch.Tensor, torch.Tensor, torch.Tensor],
+    y: torch.Tensor,
+    grad_clip: float,
+) -> float:
+    """One optimizer step on ``batch`` (``(x, slot, mask)``) with labels ``y``; returns the loss.
+
+    The gradient norm is clipped to ``grad_clip`` when it is > 0; ``sched`` (if any) steps once.
+    """
+    loss = F.cross_entropy(model(*batch), y)
+    opt.zero_grad(set_to_none=True)
+    loss.backward()
+    if grad_clip > 0:
+        torch.nn.utils.clip_grad_norm_(model.parameters(), grad_clip)
+    opt.step()
+    if sched is not None:
+        sched.step()
+    return loss.item()
 
 
 def _fit_fold(
@@ -269,22 +443,24 @@ def _fit_fold(
         num_classes, cfg, vocab_size=vocab, in_features=feats, max_len=inputs.mask.shape[1],
         num_slots=int(inputs.slot.max()) + 1,
     )  # fmt: skip
-    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    opt, sched = make_optimizer(model, cfg, steps_per_epoch=math.ceil(len(fit_idx) / cfg.batch_size))
     fit, stop = _select(inputs, fit_idx), _select(inputs, stop_idx)
     x_fit = fit.ids if fit.ids is not None else fit.features
+    fit_lengths = fit.mask.sum(1)
     y_fit, y_stop = torch.as_tensor(y[fit_idx]), torch.as_tensor(y[stop_idx])
     gen = torch.Generator().manual_seed(seed)
     best, best_state, bad = math.inf, copy.deepcopy(model.state_dict()), 0
     for _ in range(cfg.max_epochs):
         model.train()
-        perm = torch.randperm(len(fit_idx), generator=gen)
-        for lo in range(0, len(perm), cfg.batch_size):
-            b = perm[lo : lo + cfg.batch_size]
-            loss = F.cross_entropy(model(x_fit[b], fit.slot[b], fit.mask[b]), y_fit[b])
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            opt.step()
-        ce = float(F.cross_entropy(_logits(model, stop), y_stop))
+        if cfg.length_bucketing:
+            for b in length_bucketed_batches(fit_lengths, cfg.batch_size, gen):
+                train_step(model, opt, sched, _batch(fit, b, trim=True), y_fit[b], cfg.grad_clip)
+        else:
+            perm = torch.randperm(len(fit_idx), generator=gen)
+            for lo in range(0, len(perm), cfg.batch_size):
+                b = perm[lo : lo + cfg.batch_size]
+                train_step(model, opt, sched, (x_fit[b], fit.slot[b], fit.mask[b]), y_fit[b], cfg.grad_clip)
+        ce = float(F.cross_entropy(_logits(model, stop, length_aware=cfg.length_bucketing), y_stop))
         if ce < best - 1e-4:
             best, best_state, bad = ce, copy.deepcopy(model.state_dict()), 0
         else:
@@ -328,7 +504,7 @@ def run_probe(
     labels_present = np.flatnonzero(present)
     for k, (tr, te) in enumerate(skf.split(np.zeros(len(y)), y)):
         model = _fit_fold(inputs, y, tr, n_cls, cfg, seed=cfg.seed + k)
-        logits = _logits(model, _select(inputs, te))
+        logits = _logits(model, _select(inputs, te), length_aware=cfg.length_bucketing)
         ce_bits = float(F.cross_entropy(logits, torch.as_tensor(y[te]))) / math.log(2)
         pred = logits.argmax(1).numpy()
         recalls = [float((pred[y[te] == c] == c).mean()) for c in labels_present if (y[te] == c).any()]
@@ -362,11 +538,11 @@ def run_probe(
         accuracy=acc[0], accuracy_se=acc[1], per_class_accuracy=pca[0], per_class_accuracy_se=pca[1],
         macro_f1=f1[0], macro_f1_se=f1[1], mutual_information_bits=mi[0], mutual_information_bits_se=mi[1],
         cross_entropy_bits=ce_sum / len(y), label_entropy_bits=label_entropy_bits(y),
-        recall_per_class=recall, confusion=conf.tolist(), folds=folds,
+        recall_per_class=recall, confusion=conf.tolist(), folds=folds, preset=cfg.preset, probe_config=asdict(cfg),
     )  # fmt: skip
     logger.info(
-        "probe %s: accuracy %.3f±%.3f, per-class %.3f±%.3f, macro-F1 %.3f±%.3f, MI %.3f±%.3f bits",
-        mode, *acc, *pca, *f1, *mi,
+        "probe %s (%s preset): accuracy %.3f±%.3f, per-class %.3f±%.3f, macro-F1 %.3f±%.3f, MI %.3f±%.3f bits",
+        mode, cfg.preset, *acc, *pca, *f1, *mi,
     )  # fmt: skip
     return result
 

@@ -97,8 +97,8 @@ def _demo_lm() -> LMPretrainConfig:
 
 
 def _demo_probe() -> ProbeConfig:
-    """The verb probe of ``lerobot-salt-probe`` (5 folds, seed 42) with a shorter early-stopped schedule."""
-    return ProbeConfig(max_epochs=12, patience=3)
+    """The verb probe's ``fast`` preset (5 folds, seed 42; not the paper's) with a shorter early-stopped schedule."""
+    return ProbeConfig(preset="fast", max_epochs=12, patience=3)
 
 
 @dataclass
@@ -404,7 +404,9 @@ def stage_compare(cfg: DemoConfig) -> Path:
     atomic_write_text(out / "compare.md", table + "\n")
     atomic_write_json(path, payload)
     logger.info(
-        "Tokenizer comparison (held-out L1 in normalized units; probe over all labelled episodes)\n%s", table
+        "Tokenizer comparison (held-out L1 in normalized units; %s-preset probe over all labelled episodes)\n%s",
+        cfg.probe.preset,
+        table,
     )
     return out
 

@@ -1,7 +1,11 @@
 r"""The verb probe: how well a tokenizer's token ids (or the raw actions) predict each episode's verb.
 
-A small Transformer is cross-validated (5-fold StratifiedKFold, seed 42, early stopping on held-out
+A Transformer is cross-validated (5-fold StratifiedKFold, seed 42, early stopping on held-out
 cross-entropy) on the token-id sequence of every labelled episode (:mod:`lerobot_salt.analysis.probes`).
+``--probe.preset=paper`` (the default here) is the SALT paper's probe (4 layers, d_model 128, 8 heads, CLS
+token, OneCycle at lr 1e-4, batch 32, clip 1, <= 100 epochs, patience 15, length-aware batches);
+``--probe.preset=fast`` is the project's earlier small probe (~30x cheaper; what the demo and
+``benchmarks/salt_vs_vqvae.py`` report). Any ``--probe.<field>`` overrides its preset's value.
 Writes ``probe.json`` (accuracy, per-class accuracy, macro-F1, MI estimate in bits, with standard errors over
 folds, per-fold scores, confusion matrix) and ``confusion.png`` into ``output_dir``::
 
@@ -11,12 +15,17 @@ folds, per-fold scores, confusion matrix) and ``confusion.png`` into ``output_di
     # only the episodes a tokenizer trained with --dataset.val_fraction=0.5 never saw
     lerobot-salt-probe ... --dataset.split=heldout --dataset.val_fraction=0.5
 
+    # the project's small, fast probe instead of the paper's
+    lerobot-salt-probe ... --probe.preset=fast
+
     # the continuous reference (raw normalized actions; statistics of the dataset, or of --tokenizer if given)
     lerobot-salt-probe --dataset.repo_id=local/synthetic_bridge --dataset.root=outputs/synthetic_bridge \
         --mode=continuous --output_dir=outputs/probes/continuous
 
 Needs ``<root>/meta/verb_labels.json`` (``lerobot-salt-label-verbs``; synthetic datasets ship ground truth).
-The tokenizer may be a local directory or a Hub repo id. ~1 min per probe for 1,000 episodes on one CPU core.
+The tokenizer may be a local directory or a Hub repo id. The fast preset takes ~1 min per probe for 1,000
+episodes of 7-token chunks on one CPU core; the paper preset is far heavier (16x the width, 2x the depth,
+2.5x the epochs).
 """
 
 import logging
@@ -55,6 +64,14 @@ class ProbeDatasetConfig:
 
 
 @dataclass
+class CLIProbeConfig(ProbeConfig):
+    """``ProbeConfig`` whose preset defaults to the paper's: the CLI's numbers are the reported ones."""
+
+    # paper: the SALT paper's probe; fast: the project's small probe (see lerobot_salt.analysis.probes).
+    preset: str = "paper"
+
+
+@dataclass
 class ProbeCLIConfig:
     """Options of ``lerobot-salt-probe``."""
 
@@ -63,8 +80,8 @@ class ProbeCLIConfig:
     tokenizer: str | None = None
     # tokens: probe the tokenizer's ids; continuous: probe the raw normalized actions.
     mode: str = "tokens"
-    # Probe model and protocol.
-    probe: ProbeConfig = field(default_factory=ProbeConfig)
+    # Probe model and protocol: --probe.preset=paper (default) or fast, and any field of it.
+    probe: CLIProbeConfig = field(default_factory=CLIProbeConfig)
     # Where probe.json and confusion.png go.
     output_dir: Path | None = None
     # Torch CPU threads (1 leaves the other cores to others).
@@ -101,7 +118,10 @@ def probe(cfg: ProbeCLIConfig) -> dict:
         d.split_seed,
         min_class_count=cfg.probe.num_folds,
     )
-    logging.info("probing %d labelled episodes, %d classes (%s mode)", len(episodes), len(classes), cfg.mode)
+    logging.info(
+        "probing %d labelled episodes, %d classes (%s mode, %s probe preset)",
+        len(episodes), len(classes), cfg.mode, cfg.probe.preset,
+    )  # fmt: skip
     tokenizer = ActionTokenizer.from_pretrained(cfg.tokenizer) if cfg.tokenizer else None
     if cfg.mode == "tokens":
         result = probe_tokenizer(tokenizer, episodes, labels, classes, cfg.probe)
@@ -114,8 +134,8 @@ def probe(cfg: ProbeCLIConfig) -> dict:
         result = probe_continuous(episodes, labels, classes, stats, cfg.probe)
     path = write_probe_outputs(result, Path(cfg.output_dir), {"tokenizer": cfg.tokenizer, "dataset": d.root})
     logging.info(
-        "macro-F1 %.3f ± %.3f, accuracy %.3f ± %.3f, MI %.3f bits -> %s",
-        result.macro_f1, result.macro_f1_se, result.accuracy, result.accuracy_se,
+        "%s probe: macro-F1 %.3f ± %.3f, accuracy %.3f ± %.3f, MI %.3f bits -> %s",
+        result.preset, result.macro_f1, result.macro_f1_se, result.accuracy, result.accuracy_se,
         result.mutual_information_bits, path,
     )  # fmt: skip
     return result.to_dict()
