@@ -2,9 +2,14 @@
 
 Belkhale & Sadigh 2024, "MiniVLA: A Better VLA with a Smaller Footprint" (openvla-mini), itself the
 Prismatic VLM recipe of Karamcheti et al. 2024 / OpenVLA (Kim et al. 2024) with a Qwen2.5-0.5B LM. The
-defaults reproduce miniVLA's ``prism-qwen25-extra-dinosiglip-224px-0_5b``: fused DINOv2 (ViT-L/14 with 4
-registers) + SigLIP (So400m/14) patch features at 224 px, the second-to-last ViT layer, a fused GELU MLP
-projector, Qwen2.5-0.5B, Qwen's chat prompt, 8-step chunks executed open loop.
+defaults take the *architecture* of miniVLA's ``prism-qwen25-extra-dinosiglip-224px-0_5b``: fused DINOv2
+(ViT-L/14 with 4 registers) + SigLIP (So400m/14) patch features at 224 px, the second-to-last ViT layer, a
+fused GELU MLP projector, Qwen2.5-0.5B, Qwen's chat prompt. They do not load that trained VLM: the policy
+starts from raw Qwen2.5-0.5B, separately pretrained vision towers and a randomly initialised projector
+(the paper fine-tunes from miniVLA's jointly trained Prismatic checkpoint). Each decoded 8-step chunk is
+executed open loop (``n_action_steps=8``), as the SALT paper does; miniVLA's SimplerEnv script instead
+executes the first step and re-queries every step (``--policy.n_action_steps=1``). docs/deviations.md
+lists every deviation from the paper and from miniVLA.
 
 Fields marked *resolved* are filled by the policy the first time it is built (from the hub ids or local
 directories named in the other fields) and saved with the policy, so that a saved policy rebuilds its
@@ -55,7 +60,7 @@ class SaltMinivlaConfig(PreTrainedConfig):
         n_obs_steps: observation frames per prediction; the policy sees the current frame only (1).
         chunk_size: steps T per predicted chunk; must equal the tokenizer's ``chunk_size``.
         n_action_steps: steps of each decoded chunk executed open loop before predicting again (the paper
-            executes the whole 8-step chunk).
+            executes the whole 8-step chunk; miniVLA's SimplerEnv script executes 1 and re-queries).
         normalization_mapping: LeRobot normalization per feature type. Actions use QUANTILES with the
             tokenizer's statistics (the one normalization of ``lerobot_salt.tokenizers.normalization``);
             images are normalized inside the policy per backbone; the state (an input only with
