@@ -153,3 +153,48 @@ def tokenizer_card(
         pip_package=PIP_PACKAGE,
         load_name=repo_id or "<this repo id or directory>",
     )
+
+
+PLUGIN_SECTION = """
+## Requires the lerobot-salt plugin
+
+This `salt_minivla` policy is not part of LeRobot itself: install the plugin before loading it (LeRobot
+0.6.1 then discovers it by itself, no `--policy.discover_packages_path` needed):
+
+```bash
+pip install {pip_package}
+lerobot-eval --policy.path={policy} --env.type=simpler_widowx --env.task=all --eval.n_episodes=24 --eval.batch_size=1
+```
+
+Its frozen **{tokenizer}** action tokenizer is stored inside the checkpoint (`action_tokenizer.*` tensors); the
+policy predicts the token ids of each {chunk}-step action chunk and decodes them with it.
+"""
+
+
+def add_plugin_info(card: ModelCard, config: Any) -> ModelCard:
+    """Extend LeRobot's policy card (``PreTrainedPolicy.generate_model_card``) for a ``salt_minivla`` policy.
+
+    Adds the plugin tags (``lerobot-salt``, ``action-tokenizer``, the tokenizer family), the LM backbone as
+    ``base_model`` when it is a Hub id and LeRobot set none, and an install section (``pip install
+    lerobot_policy_salt``) at the top of the body.
+    """
+    tok = config.action_tokenizer_config or {}
+    family = str(tok.get("type", "unknown"))
+    tags = list(card.data.tags or [])
+    for tag in ("lerobot-salt", "action-tokenizer", f"{family}-tokenizer"):
+        if tag not in tags:
+            tags.append(tag)
+    card.data.tags = tags
+    lm = str(config.lm_backbone)
+    if not getattr(card.data, "base_model", None) and "/" in lm and not looks_like_local_path(lm):
+        card.data.base_model = lm
+    section = PLUGIN_SECTION.format(
+        pip_package=PIP_PACKAGE,
+        policy=getattr(config, "repo_id", None) or "<this repo id>",
+        tokenizer=family,
+        chunk=config.chunk_size,
+    )
+    text = card.text
+    head = text.find("\n## ")  # before LeRobot's first section
+    card.text = text[:head] + "\n" + section + text[head:] if head >= 0 else text + section
+    return card

@@ -134,3 +134,102 @@ def test_processor_step_example_tokens_equal_direct_encoding(trained_vqvae, synt
 
 def ds_fps(synthetic_dataset) -> int:
     return json.loads((synthetic_dataset.root / "meta" / "info.json").read_text())["fps"]
+
+
+# ------------------------------------------------------------------------ 4: swap a policy's tokenizer
+@pytest.fixture(scope="module")
+def saved_bin_policy(tiny_lm_dir, tmp_path_factory):
+    """A tiny salt_minivla with a Bin tokenizer saved as a pretrained_model dir, and a VQ-VAE to swap in."""
+    import draccus
+
+    from lerobot_salt.policies.salt_minivla.backbones import build_tiny_vision_towers
+    from lerobot_salt.tokenizers.training import TrainTokenizerConfig, run
+    from tests.policies.conftest import REPO_ID, build_policy_dataset, make_tiny_policy
+
+    base = tmp_path_factory.mktemp("swap")
+    root = build_policy_dataset(base / "dataset")
+    vision = build_tiny_vision_towers(base / "vision", seed=0)
+    toks = {}
+    for name, extra in {
+        "bin": ["--tokenizer.type=bin", "--tokenizer.n_bins=32"],
+        "vqvae": ["--tokenizer.type=vqvae", "--tokenizer.latent_dim=16", "--tokenizer.codebook_size=16",
+                  "--tokenizer.encoder_hidden=[32]", "--steps=4", "--batch_size=4"],
+    }.items():  # fmt: skip
+        cfg = draccus.parse(
+            TrainTokenizerConfig,
+            args=[f"--dataset.repo_id={REPO_ID}", f"--dataset.root={root}", f"--output_dir={base / name}",
+                  "--eval_freq=0", "--save_freq=0", *extra],
+        )  # fmt: skip
+        run(cfg)
+        toks[name] = base / name / "tokenizer"
+    policy, pre, post, ds = make_tiny_policy("bin", root, toks, vision, tiny_lm_dir)
+    ckpt = base / "bin_policy"
+    for obj in (policy, pre, post):
+        obj.save_pretrained(ckpt)
+    return {"ckpt": ckpt, "policy": policy, "toks": toks, "root": root, "repo_id": REPO_ID, "dataset": ds}
+
+
+def test_swap_example_keeps_every_tokenizer_independent_weight(saved_bin_policy, tmp_path):
+    from lerobot_salt.policies.salt_minivla import SaltMinivlaPolicy
+    from lerobot_salt.policies.salt_minivla.processor_salt_minivla import load_salt_minivla_processors
+    from tests.policies.conftest import fixed_batch
+
+    s = saved_bin_policy
+    out_dir = tmp_path / "swapped"
+    out = load_example("4_swap_policy_tokenizer").main(
+        [f"--policy_path={s['ckpt']}", f"--new_tokenizer={s['toks']['vqvae']}", f"--dataset_repo_id={s['repo_id']}",
+         f"--dataset_root={s['root']}", f"--output_dir={out_dir}"]
+    )  # fmt: skip
+    old, new = s["policy"], out["policy"]
+    vq = ActionTokenizer.from_pretrained(s["toks"]["vqvae"])
+    assert new.action_tokenizer.config_dict() == vq.config_dict()
+    old_state, new_state = old.state_dict(), new.state_dict()
+    for key in out["copied"]:
+        assert torch.equal(new_state[key], old_state[key]), key
+    # Everything but the tokenizer, the action vocabulary and the embedding rows was copied as is.
+    rest = {k for k in old_state if not k.startswith(("action_tokenizer.", "action_vocab."))} - set(
+        out["copied"]
+    )
+    assert rest == set(out["text_rows"]) and rest and all("embed" in k or "lm_head" in k for k in rest)
+    assert any(k.startswith("vision.") for k in out["copied"]) and any(
+        k.startswith("projector.") for k in out["copied"]
+    )
+    start = old.action_vocab.start
+    for key in out["text_rows"]:
+        assert torch.equal(new_state[key][:start], old_state[key][:start])
+        assert new_state[key].shape[0] == start + 7 * 16  # one block of 16 codes per residual group
+    # The saved directory is a loadable policy whose preprocessor encodes with the new tokenizer.
+    loaded = SaltMinivlaPolicy.from_pretrained(out_dir)
+    pre, post = load_salt_minivla_processors(out_dir, device="cpu")
+    batch = pre(fixed_batch(s["dataset"]))
+    expected = vq.encode(vq.normalize(fixed_batch(s["dataset"])["action"])).ids
+    assert torch.equal(batch["action.tokens"], expected)
+    loaded.eval()
+    chunk = loaded.predict_action_chunk(batch)
+    assert chunk.shape == (4, 8, 7) and bool(torch.isfinite(chunk).all())
+
+
+def test_policy_card_says_how_to_install_the_plugin(saved_bin_policy, fake_hub):
+    """LeRobot's generate_model_card (validated by the faked Hub's /api/validate-yaml) plus the plugin's part."""
+    from huggingface_hub import ModelCard
+
+    policy = saved_bin_policy["policy"]
+    card = policy.generate_model_card("someone/bridge", "salt_minivla", None, ["mine"])
+    assert ("POST", "/api/validate-yaml") in fake_hub.requests
+    parsed = ModelCard(card.content)
+    data = parsed.data.to_dict()
+    assert {
+        "lerobot",
+        "robotics",
+        "salt_minivla",
+        "mine",
+        "lerobot-salt",
+        "action-tokenizer",
+        "bin-tokenizer",
+    } <= set(data["tags"])
+    assert data["library_name"] == "lerobot" and data["datasets"] == "someone/bridge"  # LeRobot's own field
+    assert "base_model" not in data  # the tiny LM is a local directory, not a Hub id
+    text = parsed.text
+    assert "## Requires the lerobot-salt plugin" in text and "pip install lerobot_policy_salt" in text
+    assert text.index("## Requires the lerobot-salt plugin") < text.index("## Model Details")
+    assert "bin** action tokenizer" in text

@@ -71,11 +71,10 @@ class FakeHub:
         for key in ("license", "library_name", "base_model"):
             if key in data and not isinstance(data[key], str):
                 errors.append(f"{key} must be a string")
-        for key in ("tags", "datasets"):
-            if key in data and not (
-                isinstance(data[key], list) and all(isinstance(t, str) for t in data[key])
-            ):
-                errors.append(f"{key} must be a list of strings")
+        for key in ("tags", "datasets"):  # a single string is accepted too (LeRobot's policy cards use one)
+            value = [data[key]] if isinstance(data.get(key), str) else data.get(key, [])
+            if not (isinstance(value, list) and all(isinstance(t, str) for t in value)):
+                errors.append(f"{key} must be a string or a list of strings")
         return errors
 
     # ---------------------------------------------------------------- the HTTP handler

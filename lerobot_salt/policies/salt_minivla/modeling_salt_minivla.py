@@ -216,6 +216,12 @@ class SaltMinivlaPolicy(PreTrainedPolicy):
         return load_action_tokenizer(config.action_tokenizer)
 
     # ------------------------------------------------------------------------------------ LeRobot API
+    def generate_model_card(self, *args: Any, **kwargs: Any):
+        """LeRobot's card, plus the plugin's install section and tags (lerobot_salt.tokenizers.card)."""
+        from lerobot_salt.tokenizers.card import add_plugin_info
+
+        return add_plugin_info(super().generate_model_card(*args, **kwargs), self.config)
+
     def get_optim_params(self) -> list[nn.Parameter]:
         """Trainable parameters: everything but the frozen tokenizer (and a frozen vision tower)."""
         return [p for p in self.parameters() if p.requires_grad]
