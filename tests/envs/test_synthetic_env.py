@@ -181,6 +181,22 @@ def test_motion_only_siblings_fail_each_others_checks(measured):
         assert any(name.startswith("manner:") for name in r["failed"]), (verb, sib, r)
 
 
+def test_one_trajectory_passes_at_most_one_verb_of_its_group():
+    """The checks of a motion-only group exclude each other: ignoring the verb cannot beat 1 / group size."""
+    from lerobot_salt.data.synthetic import MOTION_ONLY_GROUPS
+
+    total = 0
+    for group in MOTION_ONLY_GROUPS.values():
+        for k in range(4):
+            for script in group:
+                plan = plan_episode(episode_rng(EVAL_SEED, k), script)
+                world = run_actions(plan["scene"], plan["start"], plan[ACTION_KEY])
+                passed = [v for v in group if judge(v, world.traj, plan["scene"])["success"]]
+                assert passed in ([], [script]), (k, script, passed)  # [] : the expert's rare own failure
+                total += len(passed)
+    assert total >= 38  # of 40 expert runs
+
+
 def test_zero_and_random_policies_fail(measured):
     for verb, r in measured.items():
         assert r["zero"]["success"] == 0.0, verb

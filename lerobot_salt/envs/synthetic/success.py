@@ -8,7 +8,9 @@ every check of its verb passes; the result names the checks that failed.
 
 The thresholds sit between the ranges the generator's scripts draw for each verb (``synthetic_motion``), and
 are checked against measured expert statistics in docs/closed_loop.md (``python -m
-lerobot_salt.envs.synthetic.expert --stats``).
+lerobot_salt.envs.synthetic.expert --tables``). Within a motion-only group the checks exclude each other (carry
+height ranges, grasped or not, side push or pressing on top, pile or rigid object, rolled or yawed), so one
+executed trajectory passes at most one verb of its group: a policy that ignores the verb cannot beat chance.
 """
 
 from __future__ import annotations
@@ -81,9 +83,12 @@ CHECKS: dict[str, tuple[Check, ...]] = {
     "push": (_ON_GOAL, _NOT_GRASPED,
              _c("pushed", "manner", "push_steps", ">=", 3, "moved by side contact"),
              _c("steady_speed", "manner", "speed_bell", "<=", 1.5, "slow constant-speed push (measured <= 1.44)"),
-             _c("no_oscillation", "manner", "reversals", "<=", 1, "straight stroke (sweep oscillates)")),
+             _c("no_oscillation", "manner", "reversals", "<=", 1, "straight stroke (sweep oscillates)"),
+             _c("not_on_top", "manner", "drag_steps", "<=", 1, "pushed from the side, not pressed on its top")),
     "slide": (_ON_GOAL, _NOT_GRASPED,
               _c("pressed_on_top", "manner", "drag_steps", ">=", 2, "moved by fingers pressed on its top"),
+              _c("not_from_side", "manner", "push_steps", "<=", 2, "pressed on top, not pushed from the side"),
+              _c("no_oscillation", "manner", "reversals", "<=", 1, "one straight stroke (sweep oscillates)"),
               _c("fast_stroke", "manner", "peak_speed", ">=", 0.017,
                  "fast stroke: peak >= 1.7 cm/step (measured slide >= 1.86; push <= 1.66)")),
     "sweep": (_ON_GOAL, _NOT_GRASPED,
