@@ -10,7 +10,8 @@ The thresholds sit between the ranges the generator's scripts draw for each verb
 are checked against measured expert statistics in docs/closed_loop.md (``python -m
 lerobot_salt.envs.synthetic.expert --tables``). Within a motion-only group the checks exclude each other (carry
 height ranges, grasped or not, side push or pressing on top, pile or rigid object, rolled or yawed), so one
-executed trajectory passes at most one verb of its group: a policy that ignores the verb cannot beat chance.
+executed trajectory passes at most one verb of its group: a policy that ignores the instruction cannot beat
+chance among the verbs whose scenes look alike.
 """
 
 from __future__ import annotations
