@@ -10,7 +10,12 @@ latents as a soft prefix::
 
     episode chunks (N, T, D) --encoder--> z (N, H) --residual VQ (STE)--> q_i = sum_g c_g[k_g]   (N, H)
         --prefix p_i = g * q_i + PE(i)--> [p_1 .. p_M][prompt tokens][instruction tokens]
-        --frozen causal LM (teacher forcing)--> L_align = mean CE over the instruction tokens only
+        --frozen causal LM (teacher forcing)--> L_align = CE over the instruction tokens only
+
+``align.ce_reduction`` says how the per-token CEs of a batch become ``L_align``: ``token`` (default; every
+measured number so far) averages over all instruction tokens of the batch, so a long instruction weighs more;
+``episode`` (the paper's) averages each episode's tokens first (1/L_e) and then the episodes, so each episode
+weighs the same. The two agree when all instructions of a batch have one length.
 
 ``g`` is a learned scalar gain (``g = exp(log_gain)``, positive; initialised on the first batch so that
 ``g * q`` has the RMS of the LM's input embeddings), ``PE`` fixed sinusoidal encodings at that same RMS. The
@@ -77,6 +82,8 @@ from lerobot_salt.tokenizers.vqvae import VQVAEConfig, VQVAETokenizer
 
 logger = logging.getLogger(__name__)
 
+CE_REDUCTIONS = ("token", "episode")
+
 
 @dataclass
 class AlignConfig:
@@ -102,8 +109,13 @@ class AlignConfig:
     # out-grow it: a channel of bounded signal-to-noise ratio, which L_align cannot exploit by memorising the
     # instruction words of training episodes (docs/salt.md, "What was tried").
     prefix_noise: float = 0.0
+    # How per-token CEs become L_align: token (mean over all instruction tokens of the batch) or episode (the
+    # paper's: mean over each episode's tokens, then over episodes). See the module docstring.
+    ce_reduction: str = "token"
 
     def __post_init__(self) -> None:
+        if self.ce_reduction not in CE_REDUCTIONS:
+            raise ValueError(f"align.ce_reduction must be one of {CE_REDUCTIONS}, got {self.ce_reduction!r}")
         if self.prefix_noise < 0:
             raise ValueError(f"align.prefix_noise must be >= 0, got {self.prefix_noise}")
         if self.weight < 0:
@@ -165,7 +177,7 @@ class FrozenLM:
 class AlignmentOutput(NamedTuple):
     """``L_align`` of a batch with its bookkeeping."""
 
-    loss: torch.Tensor  # () mean CE per instruction token (nats); 0 (graph-connected) when no episode counts
+    loss: torch.Tensor  # () CE in nats (align.ce_reduction); 0 (graph-connected) when no episode counts
     token_nll: TokenNLL  # per-token NLL and the batch position of its episode
     n_aligned: int  # episodes that entered L_align
     n_empty: int  # episodes excluded for an empty or missing instruction
@@ -198,6 +210,22 @@ def prefix_slots(batch: EpisodeBatch, max_chunks: int) -> tuple[torch.Tensor, to
     if bool((index[mask] < 0).any()):
         raise ValueError("chunk_pos of an episode is not 0..N-1; cannot order its prefix")
     return index.clamp_min(0), mask, int((n_chunks > max_chunks).sum())
+
+
+def reduce_token_nll(nll: torch.Tensor, row: torch.Tensor, num_rows: int, reduction: str) -> torch.Tensor:
+    """``L_align`` from per-token NLLs ``nll`` (M,) of rows ``row`` (M,) in ``[0, num_rows)``.
+
+    ``token``: ``mean(nll)``. ``episode``: ``mean_e (1 / L_e) sum_{t in e} nll_t`` over the rows that have at
+    least one token.
+    """
+    if reduction == "token":
+        return nll.mean()
+    if reduction != "episode":
+        raise ValueError(f"align.ce_reduction must be one of {CE_REDUCTIONS}, got {reduction!r}")
+    sums = nll.new_zeros(num_rows).index_add(0, row, nll)  # (E,)
+    counts = torch.bincount(row, minlength=num_rows)  # (E,)
+    has = counts > 0
+    return (sums[has] / counts[has].to(nll.dtype)).mean()
 
 
 class SaltObjective(TrainingObjective):
@@ -283,9 +311,8 @@ class SaltObjective(TrainingObjective):
         )
         nll = target_token_nll(lm, inputs)
         token_nll = TokenNLL(nll.nll, rows_d[nll.row])  # rows back to batch positions
-        return AlignmentOutput(
-            nll.nll.mean(), token_nll, int(rows.numel()), tgt.n_empty, tgt.n_truncated, n_capped
-        )
+        loss = reduce_token_nll(nll.nll, nll.row, int(rows.numel()), self.align.ce_reduction)
+        return AlignmentOutput(loss, token_nll, int(rows.numel()), tgt.n_empty, tgt.n_truncated, n_capped)
 
     @torch.no_grad()
     def _init_gain(self, latents: torch.Tensor) -> None:

@@ -353,3 +353,38 @@ def test_shipped_salt_configs_are_the_vqvae_recipe_plus_alignment(name):
         "latent_dim",
         "align",
     }
+
+
+def test_episode_ce_reduction_is_the_mean_of_per_episode_means(tiny_lm_dir):
+    """align.ce_reduction=episode: (1/E) sum_e (1/L_e) sum_t nll; token (default): the mean over all tokens."""
+    eps = episodes(tasks=["put the carrot on the plate", "open", "push the pot to the left"])
+    out = {}
+    for reduction in ("token", "episode"):
+        obj, _ = objective(tiny_lm_dir, salt_config(tiny_lm_dir, ce_reduction=reduction), eps=eps)
+        obj.eval()
+        obj.log_gain.data.fill_(float(np.log(0.05)))
+        batch = collate_episodes(eps, obj.tokenizer.stats, 8)
+        out[reduction] = obj.alignment(obj.tokenizer(batch.chunks).latents, batch)
+    tok, epi = out["token"], out["episode"]
+    torch.testing.assert_close(tok.token_nll.nll, epi.token_nll.nll)  # same model, same per-token NLLs
+    nll, row = epi.token_nll.nll.double().tolist(), epi.token_nll.row.tolist()
+    lengths = [row.count(e) for e in range(3)]
+    assert len(set(lengths)) == 3  # three instruction lengths: the reductions differ
+    per_episode = [sum(n for n, r in zip(nll, row, strict=True) if r == e) / lengths[e] for e in range(3)]
+    assert float(epi.loss) == pytest.approx(sum(per_episode) / 3, rel=1e-6)
+    assert float(tok.loss) == pytest.approx(sum(nll) / len(nll), rel=1e-6)
+    assert abs(float(epi.loss) - float(tok.loss)) > 1e-4
+    assert epi.loss.requires_grad
+    # An episode without an instruction is excluded from the episode mean too (its row has no token).
+    eps2 = episodes(tasks=["put the carrot on the plate", "", "open"])
+    obj, _ = objective(tiny_lm_dir, salt_config(tiny_lm_dir, ce_reduction="episode"), eps=eps2)
+    obj.eval()
+    batch = collate_episodes(eps2, obj.tokenizer.stats, 8)
+    res = obj.alignment(obj.tokenizer(batch.chunks).latents, batch)
+    nll, row = res.token_nll.nll.double(), res.token_nll.row
+    assert set(row.tolist()) == {0, 2}
+    expect = (nll[row == 0].mean() + nll[row == 2].mean()) / 2
+    assert float(res.loss) == pytest.approx(float(expect), rel=1e-6)
+    assert AlignConfig().ce_reduction == "token"
+    with pytest.raises(ValueError, match="ce_reduction must be one of"):
+        AlignConfig(ce_reduction="batch")
