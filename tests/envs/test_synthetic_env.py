@@ -242,6 +242,9 @@ def test_schedule_and_eval_seed():
 
 def test_bad_actions_name_the_step():
     env = SyntheticEnv("put")
+    assert env.render().shape == (256, 256, 3)  # before any reset: a black frame, no crash
+    with pytest.raises(RuntimeError, match="before reset"):
+        env.step(np.zeros(7))
     env.reset(options={"episode_id": 0})
     env.step(np.zeros(7))
     with pytest.raises(ValueError, match=r"verb 'put' episode 0 step 1: action must have shape \(7,\)"):

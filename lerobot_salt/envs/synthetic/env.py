@@ -275,7 +275,9 @@ class SyntheticEnv(gym.Env):
         return self._observation(), reward, False, truncated, info
 
     def render(self) -> np.ndarray:
-        """The current frame at ``render_size`` (lerobot-eval's videos)."""
+        """The current frame at ``render_size`` (lerobot-eval's videos); black before the first reset."""
+        if self._episode is None:
+            return np.zeros((self._render_size, self._render_size, 3), dtype=np.uint8)
         if self._video is None:
             return self._frame(self.renderer)
         return self._frame(self._video)
