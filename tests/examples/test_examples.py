@@ -233,3 +233,47 @@ def test_policy_card_says_how_to_install_the_plugin(saved_bin_policy, fake_hub):
     assert "## Requires the lerobot-salt plugin" in text and "pip install lerobot_policy_salt" in text
     assert text.index("## Requires the lerobot-salt plugin") < text.index("## Model Details")
     assert "bin** action tokenizer" in text
+
+
+# ------------------------------------------------------------------------------ 5: SimplerEnv evaluation
+def test_simpler_example_builds_the_lerobot_eval_command(tmp_path):
+    out = load_example("5_eval_simplerenv").main(
+        ["--policy_path=someone/policy", "--task=carrot", "--n_episodes=3", "--max_steps=7", "--asset_dir=/a",
+         "--device=cpu", f"--output_dir={tmp_path}", "--dry_run"]
+    )  # fmt: skip
+    assert out["command"] == [
+        "lerobot-eval", "--policy.path=someone/policy", "--env.type=simpler_widowx", "--env.task=carrot",
+        "--env.episodes_per_task=3", "--eval.batch_size=1", "--eval.n_episodes=3", "--seed=1000",
+        f"--output_dir={tmp_path}", "--env.max_steps=7", "--env.asset_dir=/a", "--policy.device=cpu",
+    ]  # fmt: skip
+    # Every flag is one LeRobot's parser accepts for the simpler_widowx env (the plugin's config).
+    import draccus
+    from lerobot.configs.eval import EvalPipelineConfig
+
+    import lerobot_salt  # noqa: F401
+
+    cfg = draccus.parse(
+        EvalPipelineConfig, args=[f for f in out["command"][1:] if not f.startswith("--policy.")]
+    )
+    assert (cfg.env.type, cfg.env.task, cfg.env.episodes_per_task, cfg.env.max_steps) == (
+        "simpler_widowx",
+        "carrot",
+        3,
+        7,
+    )
+    assert (cfg.eval.n_episodes, cfg.eval.batch_size, cfg.seed) == (3, 1, 1000)
+
+
+@pytest.mark.slow
+@pytest.mark.sim
+def test_simpler_example_runs_one_episode_of_a_salt_minivla(saved_bin_policy, tmp_path):
+    from tests.envs.conftest import SHARED_ASSETS
+
+    out = load_example("5_eval_simplerenv").main(
+        [f"--policy_path={saved_bin_policy['ckpt']}", "--task=carrot", "--n_episodes=1", "--max_steps=3",
+         f"--asset_dir={SHARED_ASSETS}", "--device=cpu", f"--output_dir={tmp_path / 'eval'}"]
+    )  # fmt: skip
+    info = out["eval_info"]
+    assert list(info["per_group"]) == ["carrot"] and info["per_group"]["carrot"]["n_episodes"] == 1
+    successes = info["per_task"][0]["metrics"]["successes"]
+    assert len(successes) == 1 and info["overall"]["pc_success"] == 100.0 * float(successes[0])
