@@ -105,6 +105,45 @@ def measure(
     return out
 
 
+def noise_sweep(
+    verbs: list[str], episodes: int, sigmas: list[float], eval_seed: int = EVAL_SEED, horizon: int = HORIZON
+) -> dict[str, dict[float, float]]:
+    """Success of the expert with i.i.d. Gaussian noise added to its pose deltas, per verb and noise level.
+
+    ``sigma`` is the std (m) of the noise on each translation delta per step; rotations get ``5 * sigma`` rad
+    (the generator's own pose-noise ratio). The expert is open loop, so the noise accumulates (a random walk:
+    ~``sigma * sqrt(t)`` after t steps): how precisely a policy must act for the checks to pass.
+    """
+    out: dict[str, dict[float, float]] = {}
+    for verb in verbs:
+        out[verb] = {}
+        for sigma in sigmas:
+            wins = 0
+            for k in range(episodes):
+                plan = plan_episode(episode_rng(eval_seed, k), verb)
+                actions = expert_actions(plan, horizon).copy()
+                rng = np.random.default_rng([eval_seed, k, 3])
+                actions[:, :6] += (
+                    rng.normal(0.0, 1.0, size=(horizon, 6)) * sigma * np.array([1.0] * 3 + [5.0] * 3)
+                )
+                world = run_policy(plan, replay(actions), gripper_noise(plan, eval_seed, k, horizon), horizon)
+                wins += judge(verb, world.traj, plan["scene"])["success"]
+            out[verb][sigma] = wins / episodes
+    return out
+
+
+def format_noise_sweep(result: dict[str, dict[float, float]]) -> str:
+    """The noise sweep as a Markdown table (success % per verb and noise std)."""
+    sigmas = list(next(iter(result.values())))
+    lines = ["| verb | " + " | ".join(f"σ {1000 * s:g} mm" for s in sigmas) + " |",
+             "| --- |" + " ---: |" * len(sigmas)]  # fmt: skip
+    for verb, row in result.items():
+        lines.append(f"| {verb} | " + " | ".join(f"{100 * row[s]:.0f}" for s in sigmas) + " |")
+    mean = {s: np.mean([row[s] for row in result.values()]) for s in sigmas}
+    lines.append("| mean | " + " | ".join(f"{100 * mean[s]:.1f}" for s in sigmas) + " |")
+    return "\n".join(lines)
+
+
 def _rate(results: list[dict]) -> dict:
     failed: dict[str, int] = {}
     for r in results:
@@ -163,6 +202,11 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--eval_seed", type=int, default=EVAL_SEED)
     parser.add_argument("--output", default=None, help="write the full result (JSON) here")
     parser.add_argument("--tables", action="store_true", help="also print one check table per verb")
+    parser.add_argument(
+        "--noise_sweep",
+        default="",
+        help="comma-separated noise stds (m) on the expert's deltas, e.g. 0.001,0.003",
+    )
     args = parser.parse_args(argv)
     from lerobot_salt.envs.synthetic.env import resolve_verbs
 
@@ -174,6 +218,14 @@ def main(argv: list[str] | None = None) -> None:
     text = format_measurement(result) + "\n" + footer
     if args.tables:
         text += "\n\n" + format_check_tables(result)
+    if args.noise_sweep:
+        sigmas = [float(x) for x in args.noise_sweep.split(",")]
+        sweep = noise_sweep(verbs, args.episodes_per_verb, sigmas, args.eval_seed)
+        text += "\n\nExpert with Gaussian noise on its pose deltas (success %):\n" + format_noise_sweep(sweep)
+        result = {
+            **result,
+            "noise_sweep": {v: {str(s): r for s, r in row.items()} for v, row in sweep.items()},
+        }
     print(text)  # noqa: T201  (the CLI's output)
     if args.output:
         atomic_write_json(args.output, result)
