@@ -203,6 +203,14 @@ def test_zero_and_random_policies_fail(measured):
         assert r["random"]["success"] <= 1 / 12, verb
 
 
+def test_noise_sweep_degrades_the_expert():
+    from lerobot_salt.envs.synthetic.expert import noise_sweep
+
+    sweep = noise_sweep(["put", "push"], episodes=6, sigmas=[0.0, 0.01])
+    assert sweep["put"][0.0] == sweep["push"][0.0] == 1.0
+    assert sweep["put"][0.01] <= 0.5 and sweep["push"][0.01] <= 0.5  # 1 cm per step: lost within a few steps
+
+
 def test_success_is_judged_on_the_final_step_only():
     env = SyntheticEnv("flip")
     env.reset(options={"episode_id": 4})
