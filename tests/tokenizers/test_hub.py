@@ -325,3 +325,84 @@ def test_default_card_of_a_local_run_has_no_hub_dataset_or_local_lm(tmp_path):
         "No training metrics were recorded" in bare.text
         and bare.data.to_dict()["tokenizer_family"] == "vqvae"
     )
+
+
+# ------------------------------------------------------------------------------ the training CLI's upload
+def _train_cfg(root, out, *extra):
+    import draccus
+
+    from lerobot_salt.tokenizers.training import TrainTokenizerConfig
+
+    args = [
+        "--dataset.repo_id=local/salt_tok_test", f"--dataset.root={root}", f"--output_dir={out}",
+        "--tokenizer.type=vqvae", "--tokenizer.latent_dim=16", "--tokenizer.codebook_size=16",
+        "--tokenizer.encoder_hidden=[32]", "--steps=4", "--batch_size=2", "--eval_freq=2", "--save_freq=0",
+        "--log_freq=1", "--push_to_hub=true", *extra,
+    ]  # fmt: skip
+    return draccus.parse(TrainTokenizerConfig, args=args)
+
+
+@pytest.fixture(scope="module")
+def tok_dataset(tmp_path_factory):
+    from tests.tokenizers._data import build_lerobot_dataset, synthetic_episodes
+
+    root = tmp_path_factory.mktemp("hub_ds") / "ds"
+    build_lerobot_dataset(root, synthetic_episodes(n_episodes=6, length=20))
+    return root
+
+
+def test_train_cli_uploads_artifact_metrics_curves_and_config_in_one_commit(fake_hub, tok_dataset, tmp_path):
+    from lerobot_salt.tokenizers.training import run
+
+    out = tmp_path / "run"
+    final = run(_train_cfg(tok_dataset, out, "--hub_repo_id=someone/vq", "--hub_revision=exp1",
+                           "--hub_commit_message=tiny vq"))  # fmt: skip
+    (commit,) = fake_hub.commits
+    assert (commit["ref"], commit["summary"]) == ("exp1", "tiny vq")
+    assert commit["files"] == sorted(
+        ["README.md", "model.safetensors", "tokenizer_config.json", "metrics.json", "training_curves.png",
+         "train_config.json"]
+    )  # fmt: skip
+    files = fake_hub.files("someone/vq", "exp1")
+    assert files["training_curves.png"] == (out / "training_curves.png").read_bytes()
+    assert files["model.safetensors"] == (out / "tokenizer" / "model.safetensors").read_bytes()
+    pushed = json.loads(files["metrics.json"])
+    assert pushed["heldout"] == json.loads((out / "metrics.json").read_text())["heldout"]
+    config = json.loads(files["train_config.json"])
+    assert config["hub_repo_id"] == "someone/vq" and config["steps"] == 4
+    card = ModelCard(files["README.md"].decode())
+    assert f"| {pushed['heldout']['l1']:.4f} |" in card.text and 'from_pretrained("someone/vq")' in card.text
+    assert final["hub_commit"].endswith(fake_hub.repos["someone/vq"]["exp1"]["sha"])
+    # The local artifact's card carries the same metrics (with the directory placeholder in the snippet).
+    local_card = ModelCard.load(out / "tokenizer" / "README.md")
+    assert f"| {pushed['heldout']['l1']:.4f} |" in local_card.text
+    assert ActionTokenizer.from_pretrained("someone/vq", revision="exp1").vocab_size == 16
+
+
+def test_deprecated_repo_id_still_uploads_with_a_warning(fake_hub, tok_dataset, tmp_path):
+    from lerobot_salt.tokenizers.training import run
+
+    with pytest.warns(FutureWarning, match="--hub_repo_id"):
+        cfg = _train_cfg(tok_dataset, tmp_path / "a", "--repo_id=someone/old", "--hub_create_pr=false")
+    assert cfg.hub_repo_id == "someone/old"
+    run(cfg)
+    assert fake_hub.commits[-1]["repo"] == "someone/old"
+    from lerobot_salt.tokenizers.training import TokenizerDatasetConfig, TrainTokenizerConfig
+
+    data = TokenizerDatasetConfig(repo_id="local/salt_tok_test", root=str(tok_dataset))
+    with pytest.raises(ValueError, match="--repo_id=someone/a and --hub_repo_id=someone/b disagree"):
+        TrainTokenizerConfig(data, output_dir=tmp_path / "b", repo_id="someone/a", hub_repo_id="someone/b")
+    with pytest.raises(ValueError, match="--push_to_hub=true needs --hub_repo_id"):
+        TrainTokenizerConfig(data, output_dir=tmp_path / "c", push_to_hub=True)
+
+
+def test_train_cli_can_open_a_pull_request(fake_hub, tok_dataset, tmp_path):
+    from lerobot_salt.tokenizers.training import run
+
+    fitted_tokenizer("bin").push_to_hub("someone/vq")  # the repo exists, with a main branch
+    final = run(_train_cfg(tok_dataset, tmp_path / "run", "--hub_repo_id=someone/vq", "--hub_create_pr=true"))
+    assert final["hub_commit"] == f"{ENDPOINT}/someone/vq/discussions/1"
+    assert fake_hub.commits[-1]["ref"] == "refs/pr/1"
+    assert (
+        json.loads(fake_hub.files("someone/vq")["tokenizer_config.json"])["type"] == "bin"
+    )  # main untouched
