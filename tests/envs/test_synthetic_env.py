@@ -344,9 +344,14 @@ def test_report_checks_the_log_against_eval_info(tmp_path):
     assert turn["success"]["successes"] == 2 and turn["episodes"] == 3
     assert turn["failures"] == {"outcome_only": 0, "manner_only": 0, "both": 1}
     assert report["groups"]["reorient"]["episodes"] == 3
+    # lerobot-eval drops a last batch's surplus rollouts (n_episodes not a multiple of the batch): so does the report.
+    short = {"per_task": [{"task_group": "turn", "metrics": {"successes": [True, True]}}]}
+    assert summarize_closed_loop(short, records)["overall"]["success"]["episodes"] == 2
     info["per_task"][0]["metrics"]["successes"][1] = False
     with pytest.raises(ValueError, match="rollout 1: eval_info success False but the episode log says True"):
         summarize_closed_loop(info, records)
+    with pytest.raises(ValueError, match="appears twice"):
+        summarize_closed_loop(info, [*records, records[0]])
 
 
 # -------------------------------------------------------------------------------- lerobot-eval end to end
