@@ -163,6 +163,8 @@ class TrainTokenizerConfig:
     hub_create_pr: bool = False
     # Commit message of the upload (default: "Upload <type> tokenizer").
     hub_commit_message: str | None = None
+    # Torch CPU threads (null or 0: auto, lerobot_salt.threads.configure_threads; OMP_NUM_THREADS wins).
+    num_threads: int | None = None
 
     def __post_init__(self) -> None:
         if self.output_dir is None:
