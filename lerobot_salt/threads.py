@@ -106,7 +106,15 @@ def lm_work(lm: str | None) -> str:
         ffn, vocab = int(c.get("intermediate_size", 4 * h)), int(c.get("vocab_size", 0))
     except (OSError, ValueError, KeyError, TypeError):
         return "large"
-    params = layers * (4 * h * h + 3 * h * ffn) + vocab * h
+    return lm_size_work(h, layers, ffn, vocab)
+
+
+def lm_size_work(
+    hidden_size: int, num_hidden_layers: int, intermediate_size: int, vocab_size: int = 0
+) -> str:
+    """``"large"`` for a transformer LM of more than LARGE_LM_PARAMS (approximate count), else ``"small"``."""
+    h = hidden_size
+    params = num_hidden_layers * (4 * h * h + 3 * h * intermediate_size) + vocab_size * h
     return "large" if params > LARGE_LM_PARAMS else "small"
 
 

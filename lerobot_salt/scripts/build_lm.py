@@ -29,6 +29,7 @@ from lerobot_salt.data.verbs import LABELS_FILE, VerbLabels, episode_instruction
 from lerobot_salt.lm.builder import LMPretrainConfig, build_instruction_lm
 from lerobot_salt.lm.prefix_check import oracle_prefix_drop
 from lerobot_salt.lm.soft_prefix import load_frozen_lm
+from lerobot_salt.threads import configure_threads, lm_size_work
 from lerobot_salt.tokenizers.chunking import check_dataset_dir
 
 CHECK_FILE = "oracle_check.json"
@@ -48,6 +49,8 @@ class BuildLMConfig:
     check: bool = True
     # Adam steps of that check.
     check_steps: int = 300
+    # Torch CPU threads (null or 0: auto, lerobot_salt.threads.configure_threads; OMP_NUM_THREADS wins).
+    num_threads: int | None = None
 
     def __post_init__(self) -> None:
         if self.root is None or self.output_dir is None:
@@ -57,6 +60,10 @@ class BuildLMConfig:
 @parser.wrap()
 def build_lm(cfg: BuildLMConfig) -> dict:
     """Build the LM, then (optionally) measure its oracle-prefix drop; returns the check's result."""
+    lm = cfg.lm
+    configure_threads(
+        cfg.num_threads, lm_size_work(lm.hidden_size, lm.num_hidden_layers, lm.intermediate_size)
+    )
     check_dataset_dir(cfg.root)
     instructions = episode_instructions(cfg.root)
     texts = [instructions[i] for i in sorted(instructions)]

@@ -27,6 +27,7 @@ from lerobot_salt.atomic import atomic_write_json
 from lerobot_salt.data.verbs import VerbLabels, episode_instructions
 from lerobot_salt.lm.prefix_check import oracle_prefix_drop
 from lerobot_salt.lm.soft_prefix import DEFAULT_PROMPT, load_frozen_lm
+from lerobot_salt.threads import configure_threads, lm_work
 
 
 @dataclass
@@ -55,6 +56,8 @@ class CheckLMConfig:
     device: str = "auto"
     # Optional JSON file for the result.
     output: Path | None = None
+    # Torch CPU threads (null or 0: auto, lerobot_salt.threads.configure_threads; OMP_NUM_THREADS wins).
+    num_threads: int | None = None
 
     def __post_init__(self) -> None:
         if self.lm is None or self.root is None:
@@ -64,6 +67,7 @@ class CheckLMConfig:
 @draccus.wrap()
 def check_lm(cfg: CheckLMConfig) -> dict:
     """Run the oracle-prefix check; returns (and optionally writes) its result."""
+    configure_threads(cfg.num_threads, lm_work(cfg.lm))
     verbs = VerbLabels.load(cfg.root)
     instructions = episode_instructions(cfg.root)
     idx = sorted(i for i in verbs.episodes if i in instructions)

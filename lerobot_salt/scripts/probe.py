@@ -33,13 +33,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import torch
 from lerobot.configs import parser
 from lerobot.utils.utils import init_logging
 
 from lerobot_salt.analysis.plots import plot_confusion
 from lerobot_salt.analysis.probes import ProbeConfig, load_labeled_episodes, probe_continuous, probe_tokenizer
 from lerobot_salt.atomic import atomic_write_json
+from lerobot_salt.threads import configure_threads
 from lerobot_salt.tokenizers import ActionTokenizer, compute_action_stats
 from lerobot_salt.tokenizers.chunking import check_dataset_dir
 
@@ -84,8 +84,8 @@ class ProbeCLIConfig:
     probe: CLIProbeConfig = field(default_factory=CLIProbeConfig)
     # Where probe.json and confusion.png go.
     output_dir: Path | None = None
-    # Torch CPU threads (1 leaves the other cores to others).
-    num_threads: int = 1
+    # Torch CPU threads (null or 0: auto, lerobot_salt.threads.configure_threads; OMP_NUM_THREADS wins).
+    num_threads: int | None = None
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -106,7 +106,7 @@ def write_probe_outputs(result, output_dir: Path, extra: dict | None = None) -> 
 @parser.wrap()
 def probe(cfg: ProbeCLIConfig) -> dict:
     """Load, probe, write; returns the result as a dict."""
-    torch.set_num_threads(cfg.num_threads)
+    configure_threads(cfg.num_threads, "small")
     d = cfg.dataset
     check_dataset_dir(d.root)
     episodes, labels, classes = load_labeled_episodes(
