@@ -55,6 +55,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+import torch
 from lerobot.configs import parser
 from lerobot.utils.utils import init_logging
 
@@ -71,6 +72,7 @@ from lerobot_salt.data.synthetic import (
 from lerobot_salt.data.verbs import LABELS_FILE, episode_instructions
 from lerobot_salt.lm.builder import BUILD_INFO_NAME, LMPretrainConfig, build_instruction_lm
 from lerobot_salt.policies.salt_minivla.backbones import build_tiny_vision_towers
+from lerobot_salt.threads import configure_threads
 from lerobot_salt.tokenizers import ActionTokenizer, BinConfig, FastConfig, VQVAEConfig
 from lerobot_salt.tokenizers.alignment import AlignConfig, SaltConfig
 from lerobot_salt.tokenizers.chunking import split_episodes
@@ -147,6 +149,9 @@ class DemoPolicyConfig:
     # Frames per evaluation forward pass.
     eval_batch_size: int = 16
     seed: int = 0
+    # lerobot-train's DataLoader workers. With 0, loading took 0.33-0.49 s of a 0.7-1.0 s step on 2 loaded
+    # cores; with 1, 0.02-0.05 s.
+    num_workers: int = 1
 
 
 @dataclass
@@ -176,6 +181,9 @@ class DemoConfig:
     # Held-out fraction and seed of the by-episode split (the tokenizer CLI's 90/10, seed 42).
     val_fraction: float = 0.1
     split_seed: int = 42
+    # Torch CPU threads of every stage and of lerobot-train (null or 0: auto, set once,
+    # lerobot_salt.threads.configure_threads; OMP_NUM_THREADS wins).
+    num_threads: int | None = None
 
     def __post_init__(self) -> None:
         for name in self.probe_tokenizers:
@@ -443,7 +451,7 @@ def policy_train_args(cfg: DemoConfig, towers: list[Path], train_episodes: list[
         f"--dataset.episodes=[{','.join(str(e) for e in train_episodes)}]",
         f"--steps={p.steps}",
         f"--batch_size={p.batch_size}",
-        "--num_workers=0",
+        f"--num_workers={p.num_workers}",
         f"--save_freq={p.steps}",
         f"--log_freq={max(1, p.steps // 10)}",
         f"--seed={p.seed}",
@@ -453,8 +461,12 @@ def policy_train_args(cfg: DemoConfig, towers: list[Path], train_episodes: list[
 
 
 def _run_lerobot_train(args: list[str], log: Path) -> None:
-    """Run ``lerobot-train`` offline in a subprocess, its output to ``log``; raises with the log's tail."""
-    env = {**os.environ, "HF_HUB_OFFLINE": "1", "WANDB_MODE": "disabled"}
+    """Run ``lerobot-train`` offline in a subprocess, its output to ``log``; raises with the log's tail.
+
+    Its torch threads are this process's (``OMP_NUM_THREADS``), as ``configure_threads`` chose them.
+    """
+    threads = str(torch.get_num_threads())
+    env = {**os.environ, "HF_HUB_OFFLINE": "1", "WANDB_MODE": "disabled", "OMP_NUM_THREADS": threads}
     with log.open("w") as f:
         proc = subprocess.run(
             [_lerobot_train(), *args], env=env, stdout=f, stderr=subprocess.STDOUT, text=True
@@ -575,6 +587,7 @@ def run_stages(cfg: DemoConfig) -> dict[str, Path]:
 @parser.wrap()
 def demo(cfg: DemoConfig) -> dict[str, Path]:
     """Run the demo stages described by ``cfg``."""
+    configure_threads(cfg.num_threads, "small")
     return run_stages(cfg)
 
 
