@@ -35,12 +35,15 @@ import logging
 from lerobot.configs import parser
 
 import lerobot_salt.tokenizers  # noqa: F401  (registers every tokenizer family and its config)
+from lerobot_salt.threads import configure_threads, lm_work
 from lerobot_salt.tokenizers.training import TrainTokenizerConfig, run
 
 
 @parser.wrap()
 def train_tokenizer(cfg: TrainTokenizerConfig) -> dict:
     """Run the fit / training described by ``cfg``; returns the final metrics."""
+    align = getattr(cfg.tokenizer, "align", None)  # SALT: the frozen LM makes the work large or small
+    configure_threads(cfg.num_threads, lm_work(align.lm if align is not None else None))
     return run(cfg)
 
 
