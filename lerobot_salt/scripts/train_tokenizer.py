@@ -30,9 +30,8 @@ Output: ``tokenizer/`` (load with ``ActionTokenizer.from_pretrained``; its ``REA
 held-out L1 and code usage), ``metrics.json``, ``training_curves.png``, ``checkpoints/``.
 """
 
-import logging
-
 from lerobot.configs import parser
+from lerobot.utils.utils import init_logging
 
 import lerobot_salt.tokenizers  # noqa: F401  (registers every tokenizer family and its config)
 from lerobot_salt.threads import configure_threads, lm_work
@@ -49,10 +48,7 @@ def train_tokenizer(cfg: TrainTokenizerConfig) -> dict:
 
 def main() -> None:
     """Console entry point ``lerobot-salt-train-tokenizer``."""
-    # force: an imported library may already have installed a WARNING-level root handler.
-    logging.basicConfig(
-        level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s", force=True
-    )
+    init_logging()  # LeRobot's console handler at INFO, as every lerobot-salt CLI and lerobot-train
     train_tokenizer()
 
 

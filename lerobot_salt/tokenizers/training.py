@@ -182,7 +182,6 @@ class TrainTokenizerConfig:
                 FutureWarning,
                 stacklevel=2,
             )
-            logger.warning("--repo_id is deprecated: use --hub_repo_id=%s", self.repo_id)
             self.hub_repo_id = self.repo_id
         if self.push_to_hub and not self.hub_repo_id:
             raise ValueError(
