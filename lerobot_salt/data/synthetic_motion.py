@@ -89,11 +89,8 @@ class _Script:
         if steps > 0:
             self.move(steps=steps, profile="linear", jitter=False)
 
-    def grasp(self, steps: int, width: float) -> None:
-        """Close the gripper where it is, on an object of ``width`` (a fraction of the full opening).
-
-        The world decides whether the fingers hold it; ``width`` only documents the script.
-        """
+    def grasp(self, steps: int) -> None:
+        """Close the gripper where it is; the world decides whether the fingers hold something."""
         self.grip = 0.0
         self.move(steps=steps, profile="linear")
 
@@ -124,7 +121,7 @@ def _unit(v: np.ndarray) -> np.ndarray:
 def _approach_and_grasp(s: _Script, sc: dict, z_grasp: float, hover_steps=6, descend_steps=3, grasp_steps=2):
     s.move(_at(sc["o"], sc["hover"]), steps=hover_steps)
     s.move(_at(sc["o"], z_grasp), steps=descend_steps)
-    s.grasp(grasp_steps, sc["width"])
+    s.grasp(grasp_steps)
 
 
 def _retreat(s: _Script, xy: np.ndarray, sc: dict, steps=4) -> None:
@@ -144,7 +141,7 @@ def _script_move(s, sc, rng):
 def _script_put(s, sc, rng):
     s.move(_at(sc["o"], sc["grasp_z"] + 0.01), steps=5, profile="ease_out", arc=0.04)  # swoop straight down
     s.move(_at(sc["o"], sc["grasp_z"]), steps=1)
-    s.grasp(1, sc["width"])
+    s.grasp(1)
     high = rng.uniform(0.11, 0.15)
     s.move(_at(sc["o"], high), steps=3, profile="ease_out")
     s.move(_at(sc["d"], 0.8 * high), steps=5, arc=0.03)
@@ -244,7 +241,7 @@ def _script_pick_up(s, sc, rng):
 def _script_take(s, sc, rng):
     s.move(_at(sc["o"], rng.uniform(0.12, 0.15)), steps=6)
     s.move(_at(sc["o"], sc["grasp_z"]), steps=4)
-    s.grasp(2, sc["width"])
+    s.grasp(2)
     s.move(_at(sc["o"], rng.uniform(0.08, 0.11)), steps=3)
     home = np.array([rng.uniform(0.24, 0.28), 0.3 * sc["o"][1], rng.uniform(0.10, 0.14)])
     s.move(home, steps=6)  # bring it back toward the robot and hold it
@@ -254,7 +251,7 @@ def _script_take(s, sc, rng):
 def _script_remove(s, sc, rng):
     s.move(_at(sc["o"], rng.uniform(0.12, 0.15)), steps=6)
     s.move(_at(sc["o"], sc["grasp_z"]), steps=5)
-    s.grasp(2, sc["width"])
+    s.grasp(2)
     high = rng.uniform(0.13, 0.17)
     s.move(_at(sc["o"], high), steps=5, profile="linear")  # straight up, out of the container
     s.move(_at(sc["d"], high), steps=5)
@@ -275,7 +272,7 @@ def _script_open(s, sc, rng):
     h = sc["handle_z"]
     s.move(_at(sc["o"] - np.array([0.05, 0.0]), h + 0.03), steps=6)
     s.move(_at(sc["o"], h), steps=3, profile="ease_out")
-    s.grasp(2, 0.3)
+    s.grasp(2)  # the fingers stall on the handle (world.DRAWER_HANDLE_WIDTH)
     s.move(_at(sc["d"], h), steps=9, profile="linear")  # pull toward the robot
     s.release(2)
     _retreat(s, sc["d"] - np.array([0.04, 0.0]), sc)
