@@ -44,6 +44,7 @@ from lerobot_salt.data.synthetic import (
     DIRECTION_WORDS,
     EVAL_SEED,
     FPS,
+    GENERATOR_VERSION,
     INSTRUCTION_TEMPLATES,
     ROTATION_WORDS,
     VERB_CLASSES,
@@ -297,7 +298,8 @@ class SyntheticEnv(gym.Env):
         ep = self._episode
         record = {
             "verb": self.verb, "episode_id": ep["episode_id"], "rollout": ep["rollout"], "seed": ep["seed"],
-            "eval_seed": self._eval_seed, "steps": self.world.t, "instruction": self.task_description,
+            "eval_seed": self._eval_seed, "generator_version": GENERATOR_VERSION, "steps": self.world.t,
+            "instruction": self.task_description,
             "success": verdict["success"], "outcome_success": verdict["outcome"],
             "manner_success": verdict["manner"], "failed": verdict["failed"],
             "checks": {k: {"value": v["value"], "passed": v["passed"]} for k, v in verdict["checks"].items()},

@@ -115,6 +115,7 @@ def summarize_closed_loop(eval_info: dict, records: list[dict]) -> dict[str, Any
     return {
         "benchmark": "salt_synthetic closed loop (lerobot_salt.envs.synthetic)",
         "eval_seed": episodes[0].get("eval_seed") if episodes else None,
+        "generator_version": episodes[0].get("generator_version") if episodes else None,
         "eval_s": eval_info.get("overall", {}).get("eval_s"),
         "verbs": verbs,
         "groups": groups,
