@@ -48,6 +48,8 @@ WORK_CAPS: dict[str, int | None] = {"small": SMALL_WORK_CAP, "large": None}
 THREAD_ENV_VARS = ("OMP_NUM_THREADS", "MKL_NUM_THREADS")
 # An LM with more (approximate) parameters than this is "large" work.
 LARGE_LM_PARAMS = 20_000_000
+# cgroup v2 CPU quota of this process's container ("quota period", or "max ..." when unlimited).
+CGROUP_CPU_MAX = Path("/sys/fs/cgroup/cpu.max")
 
 _INTEROP_SET = False
 
@@ -69,10 +71,10 @@ def _env_threads() -> tuple[str, int] | None:
     return None
 
 
-def _cgroup_cpus(path: Path = Path("/sys/fs/cgroup/cpu.max")) -> float | None:
+def _cgroup_cpus(path: Path | None = None) -> float | None:
     """CPUs allowed by a cgroup v2 quota (``cpu.max`` "quota period"), or None when unlimited / unreadable."""
     try:
-        quota, period = path.read_text().split()[:2]
+        quota, period = (path or CGROUP_CPU_MAX).read_text().split()[:2]
         return None if quota == "max" else int(quota) / int(period)
     except (OSError, ValueError):
         return None
