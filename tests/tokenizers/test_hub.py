@@ -406,3 +406,15 @@ def test_train_cli_can_open_a_pull_request(fake_hub, tok_dataset, tmp_path):
     assert (
         json.loads(fake_hub.files("someone/vq")["tokenizer_config.json"])["type"] == "bin"
     )  # main untouched
+
+
+def test_a_pushed_tokenizer_is_what_salt_minivla_loads_by_repo_id(fake_hub):
+    """``--policy.action_tokenizer=<repo id>`` goes through the same download."""
+    from lerobot_salt.policies.salt_minivla.modeling_salt_minivla import load_action_tokenizer
+
+    tok = fitted_tokenizer("fast")
+    tok.push_to_hub("someone/fast-tok")
+    loaded = load_action_tokenizer("someone/fast-tok")
+    x = normalized_chunks(tok, 2)[:16]
+    assert torch.equal(loaded.encode(x).ids, tok.encode(x).ids)
+    assert loaded.config_dict() == tok.config_dict()
