@@ -138,7 +138,11 @@ def tokenizer_card(
         action_dim=c.action_dim,
         gripper_dims=list(c.gripper_dims),
         vocab_size=tokenizer.vocab_size,
-        rate_tokens=f"{float(tokenizer.tokens_per_chunk):g}",
+        rate_tokens=(
+            f"{int(tokenizer.tokens_per_chunk)}"
+            if float(tokenizer.tokens_per_chunk).is_integer()
+            else f"a variable number of (on average {float(tokenizer.tokens_per_chunk):.2f})"
+        ),
         tokens_per_chunk=_fmt(tokenizer.tokens_per_chunk, 2),
         bits_per_timestep=_fmt(tokenizer.bits_per_timestep, 2),
         dataset=dataset,
