@@ -69,3 +69,23 @@ def test_without_use_state_the_state_is_ignored(tiny_policies):
     batch = pre(fixed_batch(ds))
     chunk = policy.predict_action_chunk(batch)
     assert torch.equal(policy.predict_action_chunk({**batch, OBS_STATE: batch[OBS_STATE] * 0 + 5}), chunk)
+
+
+def test_small_dino_tower_reads_64px_as_64_patches(tmp_path):
+    from lerobot_salt.policies.salt_minivla.backbones import (
+        VisionEncoder,
+        build_small_dino_tower,
+        build_vision_tower,
+        resolve_vision_backbone,
+    )
+
+    path = build_small_dino_tower(tmp_path / "dino64")
+    record = resolve_vision_backbone(str(path))
+    assert record["image_size"] == [64, 64] and record["image_mean"] == [0.5] * 3
+    tower = build_vision_tower(str(path), record, -2, load_weights=True)
+    encoder = VisionEncoder([tower], [record])
+    assert encoder.num_patches == 64 and encoder.feature_dim == 64
+    feats = encoder(torch.rand(2, 3, 64, 64))
+    assert feats.shape == (2, 64, 64) and not torch.equal(feats[0], feats[1])
+    with pytest.raises(ValueError, match="not a multiple"):
+        build_small_dino_tower(tmp_path / "bad", image_size=60)

@@ -246,3 +246,45 @@ def build_tiny_vision_towers(out: Path, seed: int = 0) -> list[Path]:
     ).save_pretrained(siglip)
     SiglipImageProcessor(size={"height": 32, "width": 32}).save_pretrained(siglip)
     return [dino, siglip]
+
+
+def build_small_dino_tower(
+    out: Path,
+    image_size: int = 64,
+    patch_size: int = 8,
+    hidden_size: int = 64,
+    num_layers: int = 3,
+    seed: int = 0,
+) -> Path:
+    """Save one small, randomly initialised DINOv2 (model + image processor) that reads ``image_size`` px.
+
+    The closed-loop recipe's tower (docs/closed_loop.md): unlike :func:`build_tiny_vision_towers` (28 / 32 px, 16
+    patches, too coarse to place a gripper on a 2 cm object), it sees the 64 px frame as 8 x 8 patches of 8 px.
+    Images are resized (no crop) and normalized with mean 0.5 / std 0.25.
+
+    Returns:
+        ``out``, loadable with ``--policy.vision_backbones=[out]``.
+    """
+    from transformers import BitImageProcessor, Dinov2Config, Dinov2Model
+
+    if image_size % patch_size:
+        raise ValueError(f"image_size {image_size} is not a multiple of patch_size {patch_size}")
+    torch.manual_seed(seed)
+    Dinov2Model(
+        Dinov2Config(
+            hidden_size=hidden_size,
+            num_hidden_layers=num_layers,
+            num_attention_heads=max(1, hidden_size // 32),
+            mlp_ratio=2,
+            patch_size=patch_size,
+            image_size=image_size,
+        )
+    ).save_pretrained(out)
+    BitImageProcessor(
+        size={"height": image_size, "width": image_size},
+        crop_size={"height": image_size, "width": image_size},
+        do_center_crop=False,
+        image_mean=[0.5, 0.5, 0.5],
+        image_std=[0.25, 0.25, 0.25],
+    ).save_pretrained(out)
+    return out
