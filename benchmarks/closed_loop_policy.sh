@@ -1,0 +1,44 @@
+#!/usr/bin/env bash
+# The closed-loop recipe of docs/closed_loop.md, end to end on CPU: data -> instruction LM -> tokenizers ->
+# a small salt_minivla (lerobot-train) -> lerobot-eval in salt_synthetic -> the ladder table.
+#
+#   OUT=outputs/closed_loop STEPS=4000 EPISODES_PER_VERB=10 bash benchmarks/closed_loop_policy.sh
+#
+# The commands are the ones that produced the README's "Closed loop" figures (2 CPU cores, shared).
+set -euo pipefail
+OUT=${OUT:-outputs/closed_loop}
+STEPS=${STEPS:-4000}
+EPISODES_PER_VERB=${EPISODES_PER_VERB:-10}
+TOKENIZER=${TOKENIZER:-salt}
+export HF_HUB_OFFLINE=1 OMP_NUM_THREADS=${OMP_NUM_THREADS:-1}
+BIN=$(dirname "$(command -v python)")
+
+# 1. 2,000 synthetic episodes at 64 px, the demo's instruction LM, Bin / FAST / VQ-VAE / SALT (1,500 steps).
+"$BIN/lerobot-salt-demo" --output_dir="$OUT/base" --dataset.image_size=64 --dataset.num_episodes=2000 \
+    --tokenizers.steps=1500 --stages='[dataset,instruction_lm,tokenizers]'
+
+# 2. One small 64 px DINOv2 tower (8 x 8 patches), random weights.
+python -c "from pathlib import Path; from lerobot_salt.policies.salt_minivla.backbones import build_small_dino_tower as b; \
+b(Path('$OUT/tower64'))"
+
+# 3. The policy on the first 1,800 episodes (1,800-1,999 stay held out), the state as one extra token.
+EPISODES=$(python -c "print(','.join(map(str, range(1800))))")
+"$BIN/lerobot-train" --policy.type=salt_minivla --policy.action_tokenizer="$OUT/base/tokenizers/$TOKENIZER/tokenizer" \
+    --policy.vision_backbones="[$OUT/tower64]" --policy.lm_backbone="$OUT/base/backbones/lm" \
+    "--policy.prompt_template=In {instruction} Out" --policy.use_state=true --policy.optimizer_lr=1e-3 \
+    --policy.push_to_hub=false --policy.device=cpu --policy.dtype=float32 \
+    --dataset.repo_id=local/synthetic_bridge --dataset.root="$OUT/base/dataset" --dataset.episodes="[$EPISODES]" \
+    --steps="$STEPS" --batch_size=32 --num_workers=1 --save_freq=1000 --log_freq=50 --seed=0 \
+    --wandb.enable=false --output_dir="$OUT/policy_$TOKENIZER"
+
+# 4. Closed loop: every verb, EPISODES_PER_VERB evaluation episodes each (EVAL_SEED, never trained on).
+"$BIN/lerobot-eval" --policy.path="$OUT/policy_$TOKENIZER/checkpoints/last/pretrained_model" \
+    --env.type=salt_synthetic --env.image_size=64 --eval.n_episodes="$EPISODES_PER_VERB" --eval.batch_size=1 \
+    --policy.device=cpu --output_dir="$OUT/eval_$TOKENIZER"
+"$BIN/lerobot-salt-closed-loop-report" --eval_dir="$OUT/eval_$TOKENIZER"
+
+# 5. The ladder: expert, normalization clipping, each tokenizer's round trip, and the trained policy.
+T="$OUT/base/tokenizers"
+python benchmarks/closed_loop.py --out="$OUT/ladder" --episodes_per_verb=20 \
+    "--tokenizers={salt: $T/salt/tokenizer, vqvae: $T/vqvae/tokenizer, fast: $T/fast/tokenizer, bin: $T/bin/tokenizer}" \
+    "--policies={$TOKENIZER: $OUT/eval_$TOKENIZER/episodes.jsonl}"
