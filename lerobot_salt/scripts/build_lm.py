@@ -29,6 +29,7 @@ from lerobot_salt.data.verbs import LABELS_FILE, VerbLabels, episode_instruction
 from lerobot_salt.lm.builder import LMPretrainConfig, build_instruction_lm
 from lerobot_salt.lm.prefix_check import oracle_prefix_drop
 from lerobot_salt.lm.soft_prefix import load_frozen_lm
+from lerobot_salt.scripts import run_cli
 from lerobot_salt.threads import configure_threads, lm_size_work
 from lerobot_salt.tokenizers.chunking import check_dataset_dir
 
@@ -88,7 +89,7 @@ def build_lm(cfg: BuildLMConfig) -> dict:
 def main() -> None:
     """Console entry point ``lerobot-salt-build-lm``."""
     init_logging()
-    build_lm()
+    run_cli(build_lm)
 
 
 if __name__ == "__main__":

@@ -34,6 +34,7 @@ from lerobot_salt.data.verbs import (
     label_episodes,
     plot_verb_distribution,
 )
+from lerobot_salt.scripts import run_cli
 from lerobot_salt.tokenizers.chunking import check_dataset_dir
 
 
@@ -126,7 +127,7 @@ def label_verbs(cfg: LabelVerbsConfig) -> None:
 def main() -> None:
     """Console entry point ``lerobot-salt-label-verbs``."""
     init_logging()  # LeRobot's console handler at INFO (a plain basicConfig is a no-op once a handler exists)
-    label_verbs()
+    run_cli(label_verbs)
 
 
 if __name__ == "__main__":

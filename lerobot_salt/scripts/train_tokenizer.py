@@ -34,6 +34,7 @@ from lerobot.configs import parser
 from lerobot.utils.utils import init_logging
 
 import lerobot_salt.tokenizers  # noqa: F401  (registers every tokenizer family and its config)
+from lerobot_salt.scripts import run_cli
 from lerobot_salt.threads import configure_threads, lm_work
 from lerobot_salt.tokenizers.training import TrainTokenizerConfig, run
 
@@ -49,7 +50,7 @@ def train_tokenizer(cfg: TrainTokenizerConfig) -> dict:
 def main() -> None:
     """Console entry point ``lerobot-salt-train-tokenizer``."""
     init_logging()  # LeRobot's console handler at INFO, as every lerobot-salt CLI and lerobot-train
-    train_tokenizer()
+    run_cli(train_tokenizer)
 
 
 if __name__ == "__main__":

@@ -701,9 +701,9 @@ def run(cfg: TrainTokenizerConfig) -> dict[str, Any]:
 
     out_dir = Path(cfg.output_dir)
     check_output_dir(cfg)
-    out_dir.mkdir(parents=True, exist_ok=True)
     set_seed(cfg.seed)
-    train, val = prepare_data(cfg)
+    train, val = prepare_data(cfg)  # before creating output_dir: a mistyped dataset leaves nothing behind
+    out_dir.mkdir(parents=True, exist_ok=True)
     tokenizer = build_tokenizer(cfg, train)
     history: dict[str, list[dict]] = {"train": [], "val": []}
     kind = cfg.tokenizer.type

@@ -3,6 +3,7 @@ parser, the min-count filter, split and folds, and the CLI on a converted slice 
 
 import json
 import random
+import re
 import sys
 from collections import Counter
 from pathlib import Path
@@ -323,10 +324,15 @@ def test_cli_labels_a_converted_sample_slice(tmp_path, monkeypatch, capsys):
     truth = VerbLabels(source="ground_truth", classes=["put"], episodes=dict.fromkeys(instructions, "put"))
     truth.save(root)
     before = (root / "meta" / "verb_labels.json").read_bytes()
-    with pytest.raises(
-        FileExistsError, match=r"source 'ground_truth', 10 labelled episodes.*--overwrite=true"
-    ):
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as exit_info:  # the console entry: one `error:` line, exit 1
         label_verbs.main()
+    assert exit_info.value.code == 1
+    assert re.search(
+        r"^error: .*source 'ground_truth', 10 labelled episodes.*--overwrite=true",
+        capsys.readouterr().err,
+        re.M,
+    )
     assert (root / "meta" / "verb_labels.json").read_bytes() == before
     # Told to overwrite, it keeps the old files as numbered backups (never over an earlier backup).
     png_before = (root / "meta" / "verb_labels.png").read_bytes()

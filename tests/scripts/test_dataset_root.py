@@ -41,6 +41,7 @@ def test_cli_with_missing_dataset_dir_names_it_and_creates_nothing(
     assert message.startswith(f"no such dataset directory: {root} ")
     assert "\n" not in message
     assert not (tmp_path / "typo").exists()  # neither the dataset folder nor its parent was created
+    assert not out.exists()  # nor the output directory (train-tokenizer made it before reading the dataset)
 
 
 def test_check_dataset_dir_accepts_folders_and_none_and_rejects_a_file(tmp_path):
@@ -52,3 +53,28 @@ def test_check_dataset_dir_accepts_folders_and_none_and_rejects_a_file(tmp_path)
     with pytest.raises(FileNotFoundError, match="no such dataset directory"):
         load_episodes("local/x", root=tmp_path / "missing")
     assert not (tmp_path / "missing").exists()
+
+
+@pytest.mark.parametrize("module_name", ["train_tokenizer", "probe", "label_verbs", "build_lm"])
+def test_console_entry_prints_one_line_and_exits_1(tmp_path, monkeypatch, capsys, module_name):
+    """The console entry (``main``) turns a bad path into one ``error:`` line, no traceback, exit status 1."""
+    import importlib
+
+    root = tmp_path / "typo"
+    flag = "--root" if module_name in ("label_verbs", "build_lm") else "--dataset.root"
+    args = [f"{flag}={root}", f"--output_dir={tmp_path / 'out'}"][: 1 if module_name == "label_verbs" else 2]
+    if module_name == "train_tokenizer":
+        args += ["--dataset.repo_id=local/x", "--tokenizer.type=bin"]
+    if module_name == "probe":
+        args += ["--mode=continuous"]
+    monkeypatch.delenv("LEROBOT_SALT_TRACEBACK", raising=False)
+    monkeypatch.setattr(sys, "argv", [module_name, *args])
+    with pytest.raises(SystemExit) as exit_info:
+        importlib.import_module(f"lerobot_salt.scripts.{module_name}").main()
+    assert exit_info.value.code == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1].startswith(f"error: no such dataset directory: {root} ")
+    assert not any("Traceback" in line for line in err)
+    monkeypatch.setenv("LEROBOT_SALT_TRACEBACK", "1")
+    with pytest.raises(FileNotFoundError, match="no such dataset directory"):
+        importlib.import_module(f"lerobot_salt.scripts.{module_name}").main()
