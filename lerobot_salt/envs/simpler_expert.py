@@ -291,7 +291,8 @@ class ScriptedExpert:
         xy = src.highest_section()[:2] if p.grasp_highest_section else src.center[:2]
         grasp = np.array([xy[0], xy[1], grasp_z])
         self._grasp = grasp
-        self._carry: np.ndarray | None = None  # object centre minus EE position, measured after the lift
+        # (object centre - EE position, EE z - object bottom), measured once the object is lifted
+        self._carry: tuple[np.ndarray, float] | None = None
 
         def above_grasp():
             return grasp + [0, 0, p.approach_clearance], grasp_rot
@@ -327,10 +328,9 @@ class ScriptedExpert:
             _Phase("transport", CLOSED, over_target(p.lift), max_steps=20),
             _Phase("lower", CLOSED, over_target(p.place_clearance), max_steps=8, tolerance=0.002),
             _Phase("open", OPEN, None, steps=p.open_steps),
-            _Phase("retreat", OPEN, None, steps=3),
+            _Phase("retreat", OPEN, retreat, steps=3),
             _Phase("hold", OPEN, None, steps=10**6),
         ]
-        self._retreat_goal = retreat
         self._phase_index, self._phase_steps, self._goal = 0, 0, None
 
     def _measure_carry(self) -> None:
@@ -350,9 +350,7 @@ class ScriptedExpert:
         while True:
             phase = self._phases[self._phase_index]
             if self._goal is None:
-                if phase.name == "retreat":
-                    self._goal = self._retreat_goal()
-                elif phase.goal is not None:
+                if phase.goal is not None:
                     self._goal = phase.goal()
                 else:
                     self._goal = (self._target[1].copy(), self._target[0].copy())
