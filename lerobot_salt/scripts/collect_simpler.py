@@ -69,6 +69,7 @@ from lerobot_salt.envs.simpler_expert import (
     sample_start,
 )
 from lerobot_salt.envs.simpler_report import success_rate
+from lerobot_salt.scripts import run_cli
 
 logger = logging.getLogger(__name__)
 
@@ -407,7 +408,7 @@ def collect_simpler(cfg: CollectSimplerConfig) -> dict[str, Any]:
 def main() -> None:
     """Console entry point ``lerobot-salt-collect-simpler``."""
     init_logging()
-    collect_simpler()
+    run_cli(collect_simpler)
 
 
 if __name__ == "__main__":
