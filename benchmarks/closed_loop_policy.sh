@@ -32,20 +32,10 @@ EPISODES=$(python -c "print(','.join(map(str, range(1800))))")
     --wandb.enable=false --output_dir="$OUT/policy_$TOKENIZER"
 
 # 3b. Held-out frames (512 of episodes 1,800-1,999): action L1 against predict-the-mean, token accuracy.
-python - "$OUT/policy_$TOKENIZER/checkpoints/last/pretrained_model" "$OUT/base/dataset" <<'PY'
-import json, sys
-from lerobot.datasets.factory import resolve_delta_timestamps
-from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
-from lerobot_salt.policies.salt_minivla import SaltMinivlaPolicy, evaluate_policy_on_dataset
-from lerobot_salt.policies.salt_minivla.processor_salt_minivla import load_salt_minivla_processors
-ckpt, root = sys.argv[1], sys.argv[2]
-policy = SaltMinivlaPolicy.from_pretrained(ckpt)
-pre, post = load_salt_minivla_processors(ckpt, device="cpu")
-meta = LeRobotDatasetMetadata("local/synthetic_bridge", root=root)
-ds = LeRobotDataset("local/synthetic_bridge", root=root, delta_timestamps=resolve_delta_timestamps(policy.config, meta))
-r = evaluate_policy_on_dataset(policy, pre, post, ds, list(range(1800, 2000)), batch_size=32, max_frames=512)
-print(json.dumps({k: r[k] for k in ("token_accuracy", "action_l1", "baseline_l1", "frames")}))
-PY
+python -c "import json, sys; from lerobot_salt.policies.salt_minivla.evaluation import evaluate_checkpoint_on_dataset as e; \
+r = e(sys.argv[1], 'local/synthetic_bridge', sys.argv[2], range(1800, 2000), batch_size=32, max_frames=512); \
+print(json.dumps({k: r[k] for k in ('token_accuracy', 'action_l1', 'baseline_l1', 'frames')}))" \
+    "$OUT/policy_$TOKENIZER/checkpoints/last/pretrained_model" "$OUT/base/dataset"
 
 # 4. Closed loop: every verb, EPISODES_PER_VERB evaluation episodes each (EVAL_SEED, never trained on).
 "$BIN/lerobot-eval" --policy.path="$OUT/policy_$TOKENIZER/checkpoints/last/pretrained_model" \

@@ -478,24 +478,12 @@ def _run_lerobot_train(args: list[str], log: Path) -> None:
 
 def evaluate_checkpoint(cfg: DemoConfig, checkpoint: Path, episodes: list[int]) -> dict[str, Any]:
     """Held-out scores of a saved salt_minivla (``evaluate_policy_on_dataset`` on the full dataset)."""
-    from lerobot.datasets.factory import resolve_delta_timestamps
-    from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
+    from lerobot_salt.policies.salt_minivla.evaluation import evaluate_checkpoint_on_dataset
 
-    from lerobot_salt.policies.salt_minivla import SaltMinivlaPolicy, load_salt_minivla_processors
-    from lerobot_salt.policies.salt_minivla.evaluation import evaluate_policy_on_dataset
-
-    policy = SaltMinivlaPolicy.from_pretrained(checkpoint)
-    pre, post = load_salt_minivla_processors(checkpoint, device="cpu")
-    root = dataset_dir(cfg)
-    meta = LeRobotDatasetMetadata(cfg.repo_id, root=root)
-    ds = LeRobotDataset(
-        cfg.repo_id, root=root, delta_timestamps=resolve_delta_timestamps(policy.config, meta)
-    )
-    return evaluate_policy_on_dataset(
-        policy,
-        pre,
-        post,
-        ds,
+    return evaluate_checkpoint_on_dataset(
+        checkpoint,
+        cfg.repo_id,
+        dataset_dir(cfg),
         episodes,
         batch_size=cfg.policy.eval_batch_size,
         max_frames=cfg.policy.eval_max_frames,

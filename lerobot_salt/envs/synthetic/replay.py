@@ -22,6 +22,7 @@ import torch
 
 from lerobot_salt.envs.synthetic.env import SyntheticEnv
 from lerobot_salt.tokenizers.base import ActionTokenizer
+from lerobot_salt.tokenizers.chunking import chunk_episode
 
 REPLAY_MODES = ("expert", "normalization", "tokenizer")
 
@@ -49,10 +50,9 @@ def round_trip(actions: np.ndarray, tokenizer: ActionTokenizer | None, mode: str
         return actions
     if tokenizer is None:
         raise ValueError(f"replay mode {mode!r} needs a tokenizer (its statistics and codes)")
-    t = tokenizer.config.chunk_size
-    pad = (-len(actions)) % t  # the last chunk is edge-padded, as the dataset's chunking pads it
-    padded = np.concatenate([actions, np.repeat(actions[-1:], pad, axis=0)]) if pad else actions
-    chunks = torch.from_numpy(np.ascontiguousarray(padded, dtype=np.float32)).reshape(-1, t, actions.shape[1])
+    chunks = torch.from_numpy(
+        chunk_episode(actions, tokenizer.config.chunk_size)[0]
+    )  # edge-padded, (N, T, D)
     with torch.no_grad():
         normalized = tokenizer.normalize(chunks)
         if mode == "tokenizer":

@@ -16,6 +16,7 @@ Axis letters: B batch, T chunk steps, D action dims.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 import torch
@@ -104,6 +105,32 @@ def evaluate_policy_on_dataset(
         "invalid_chunks": policy.invalid_chunks - invalid_before,
         "decode_steps_per_chunk": sum(decode_steps) / max(len(decode_steps), 1),
     }
+
+
+def evaluate_checkpoint_on_dataset(
+    checkpoint: str | Path,
+    repo_id: str,
+    root: str | Path,
+    episodes: Sequence[int],
+    batch_size: int = 8,
+    max_frames: int | None = None,
+) -> dict[str, Any]:
+    """:func:`evaluate_policy_on_dataset` of a saved policy (its own pipelines, on the CPU) on a local dataset."""
+    from lerobot.datasets.factory import resolve_delta_timestamps
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
+
+    from lerobot_salt.policies.salt_minivla.modeling_salt_minivla import SaltMinivlaPolicy
+    from lerobot_salt.policies.salt_minivla.processor_salt_minivla import load_salt_minivla_processors
+
+    policy = SaltMinivlaPolicy.from_pretrained(checkpoint)
+    pre, post = load_salt_minivla_processors(checkpoint, device="cpu")
+    meta = LeRobotDatasetMetadata(repo_id, root=root)
+    dataset = LeRobotDataset(
+        repo_id, root=root, delta_timestamps=resolve_delta_timestamps(policy.config, meta)
+    )
+    return evaluate_policy_on_dataset(
+        policy, pre, post, dataset, episodes, batch_size=batch_size, max_frames=max_frames
+    )
 
 
 def _frames_of(dataset: Any, episodes: Sequence[int]) -> list[int]:
