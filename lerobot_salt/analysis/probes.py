@@ -54,8 +54,9 @@ from sklearn.metrics import confusion_matrix, f1_score
 from sklearn.model_selection import StratifiedKFold, train_test_split
 from torch import nn
 
+from lerobot_salt.data.reading import Episode
 from lerobot_salt.tokenizers.base import ActionTokenizer
-from lerobot_salt.tokenizers.chunking import Episode, chunk_episode
+from lerobot_salt.tokenizers.chunking import chunk_episode
 from lerobot_salt.tokenizers.normalization import ActionStats, normalize_actions
 
 logger = logging.getLogger(__name__)
@@ -575,9 +576,8 @@ def load_labeled_episodes(
     """
     from collections import Counter
 
+    from lerobot_salt.data.reading import episode_instructions, load_episodes, split_episodes
     from lerobot_salt.data.verbs import VerbLabels
-    from lerobot_salt.data.verbs import episode_instructions as _instructions
-    from lerobot_salt.tokenizers.chunking import load_episodes, split_episodes
 
     if split not in ("all", "heldout", "train"):
         raise ValueError(f"split must be all, heldout or train; got {split!r}")
@@ -586,7 +586,7 @@ def load_labeled_episodes(
         raise ValueError(f"{root}: meta/verb_labels.json labels no episode")
     chosen = sorted(verbs.episodes)
     if split != "all":
-        train, val = split_episodes(sorted(_instructions(root)), val_fraction, split_seed)
+        train, val = split_episodes(sorted(episode_instructions(root)), val_fraction, split_seed)
         keep = set(val if split == "heldout" else train)
         chosen = [i for i in chosen if i in keep]
     counts = Counter(verbs.episodes[i] for i in chosen)

@@ -27,6 +27,10 @@ import numpy as np
 
 from lerobot_salt.atomic import atomic_write_json
 
+# Moved to lerobot_salt.data.reading (one module reads datasets); kept here for one release.
+from lerobot_salt.data.reading import episode_instructions as episode_instructions
+from lerobot_salt.data.reading import split_episodes
+
 logger = logging.getLogger(__name__)
 
 LABELS_FILE = "meta/verb_labels.json"
@@ -389,8 +393,6 @@ def label_episodes(
     """
     from sklearn.model_selection import StratifiedKFold
 
-    from lerobot_salt.tokenizers.chunking import split_episodes
-
     indices = sorted(instructions)
     for i in indices:
         if not isinstance(instructions[i], str):
@@ -466,24 +468,3 @@ def plot_verb_distribution(labels: VerbLabels, counts: Counter, path: str | os.P
     plt.close(fig)
     os.replace(tmp, path)
     return path
-
-
-def episode_instructions(root: str | os.PathLike) -> dict[int, str]:
-    """Each episode's instruction from ``meta/episodes`` (the first non-blank of its tasks, else "")."""
-    import pyarrow.parquet as pq
-
-    out = {}
-    paths = sorted((Path(root) / "meta" / "episodes").glob("*/*.parquet"))
-    if not paths:
-        raise FileNotFoundError(f"{root}: no meta/episodes/*/*.parquet (not a LeRobotDataset v3.0 folder?)")
-    for path in paths:
-        table = pq.read_table(path, columns=["episode_index", "tasks"]).to_pydict()
-        for i, tasks in zip(table["episode_index"], table["tasks"], strict=True):
-            bad = [t for t in tasks or [] if not isinstance(t, str)]
-            if bad:
-                raise ValueError(
-                    f"{path}: episode {i} has tasks {tasks!r}, with {bad[0]!r} not a string; every task of a "
-                    "LeRobotDataset is a text instruction"
-                )
-            out[int(i)] = next((t for t in tasks or [] if t.strip()), "")
-    return out

@@ -25,13 +25,13 @@ from pathlib import Path
 from lerobot.configs import parser
 from lerobot.utils.utils import init_logging
 
-from lerobot_salt.data.verbs import LABELS_FILE, VerbLabels, episode_instructions
+from lerobot_salt.data.reading import check_dataset_dir, episode_instructions
+from lerobot_salt.data.verbs import LABELS_FILE, VerbLabels
 from lerobot_salt.lm.builder import LMPretrainConfig, build_instruction_lm
 from lerobot_salt.lm.prefix_check import oracle_prefix_drop
 from lerobot_salt.lm.soft_prefix import load_frozen_lm
 from lerobot_salt.scripts import run_cli
 from lerobot_salt.threads import configure_threads, lm_size_work
-from lerobot_salt.tokenizers.chunking import check_dataset_dir
 
 CHECK_FILE = "oracle_check.json"
 

@@ -24,7 +24,8 @@ import torch
 from lerobot.utils.utils import init_logging
 
 from lerobot_salt.atomic import atomic_write_json
-from lerobot_salt.data.verbs import VerbLabels, episode_instructions
+from lerobot_salt.data.reading import episode_instructions
+from lerobot_salt.data.verbs import VerbLabels
 from lerobot_salt.lm.prefix_check import oracle_prefix_drop
 from lerobot_salt.lm.soft_prefix import DEFAULT_PROMPT, load_frozen_lm
 from lerobot_salt.threads import configure_threads, lm_work

@@ -61,6 +61,7 @@ from lerobot.utils.utils import init_logging
 
 from lerobot_salt.analysis.probes import ProbeConfig, load_labeled_episodes, probe_tokenizer
 from lerobot_salt.atomic import atomic_write_json, atomic_write_text
+from lerobot_salt.data.reading import episode_instructions, split_episodes
 from lerobot_salt.data.synthetic import (
     SYNTHETIC_FILE,
     SyntheticConfig,
@@ -69,13 +70,12 @@ from lerobot_salt.data.synthetic import (
     make_dataset,
     write_summary,
 )
-from lerobot_salt.data.verbs import LABELS_FILE, episode_instructions
+from lerobot_salt.data.verbs import LABELS_FILE
 from lerobot_salt.lm.builder import BUILD_INFO_NAME, LMPretrainConfig, build_instruction_lm
 from lerobot_salt.policies.salt_minivla.backbones import build_tiny_vision_towers
 from lerobot_salt.threads import configure_threads
 from lerobot_salt.tokenizers import ActionTokenizer, BinConfig, FastConfig, VQVAEConfig
 from lerobot_salt.tokenizers.alignment import AlignConfig, SaltConfig
-from lerobot_salt.tokenizers.chunking import split_episodes
 from lerobot_salt.tokenizers.training import TOKENIZER_DIR, TokenizerDatasetConfig, TrainTokenizerConfig, run
 
 logger = logging.getLogger(__name__)

@@ -27,15 +27,14 @@ from pathlib import Path
 import draccus
 from lerobot.utils.utils import init_logging
 
+from lerobot_salt.data.reading import check_dataset_dir, episode_instructions
 from lerobot_salt.data.verbs import (
     LABELS_FILE,
     VerbExtractor,
-    episode_instructions,
     label_episodes,
     plot_verb_distribution,
 )
 from lerobot_salt.scripts import run_cli
-from lerobot_salt.tokenizers.chunking import check_dataset_dir
 
 
 @dataclass

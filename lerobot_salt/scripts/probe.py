@@ -39,10 +39,10 @@ from lerobot.utils.utils import init_logging
 from lerobot_salt.analysis.plots import plot_confusion
 from lerobot_salt.analysis.probes import ProbeConfig, load_labeled_episodes, probe_continuous, probe_tokenizer
 from lerobot_salt.atomic import atomic_write_json
+from lerobot_salt.data.reading import check_dataset_dir
 from lerobot_salt.scripts import run_cli
 from lerobot_salt.threads import configure_threads
 from lerobot_salt.tokenizers import ActionTokenizer, compute_action_stats
-from lerobot_salt.tokenizers.chunking import check_dataset_dir
 
 MODES = ("tokens", "continuous")
 

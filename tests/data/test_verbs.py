@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
+from lerobot_salt.data.reading import split_episodes
 from lerobot_salt.data.verbs import (
     PAPER_CLASSES,
     VerbExtractor,
@@ -20,7 +21,6 @@ from lerobot_salt.data.verbs import (
     label_episodes,
     merge_verb,
 )
-from lerobot_salt.tokenizers.chunking import split_episodes
 
 SAMPLE = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "bridge_rlds_sample" / "1.0.0"
 

@@ -1,6 +1,6 @@
 """A mistyped dataset folder: every lerobot-salt CLI that reads a dataset says so in one line, creates nothing.
 
-Before the shared check (``lerobot_salt.tokenizers.chunking.check_dataset_dir``), ``--dataset.root=<typo>``
+Before the shared check (``lerobot_salt.data.reading.check_dataset_dir``), ``--dataset.root=<typo>``
 made LeRobot create the folder empty and ask the Hub for ``repo_id`` (a long traceback ending in
 ``OfflineModeIsEnabled``).
 """
@@ -9,7 +9,7 @@ import sys
 
 import pytest
 
-from lerobot_salt.tokenizers.chunking import check_dataset_dir, load_episodes
+from lerobot_salt.data.reading import check_dataset_dir, load_episodes
 
 
 def _run(monkeypatch, module_name: str, func: str, args: list[str]):

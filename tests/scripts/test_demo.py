@@ -8,9 +8,9 @@ from collections import Counter
 
 import pytest
 
+from lerobot_salt.data.reading import split_episodes
 from lerobot_salt.data.verbs import VerbLabels
 from lerobot_salt.scripts import demo
-from lerobot_salt.tokenizers.chunking import split_episodes
 
 TINY = ["--dataset.num_episodes=40", "--dataset.image_size=32", "--dataset.min_episodes_per_verb=4",
         "--dataset.verbs=[put,move,push,flip]", "--dataset.num_workers=0",

@@ -2,13 +2,8 @@ import numpy as np
 import pytest
 import torch
 
-from lerobot_salt.tokenizers.chunking import (
-    Episode,
-    chunk_episode,
-    collate_episodes,
-    load_episodes,
-    split_episodes,
-)
+from lerobot_salt.data.reading import Episode, load_episodes, split_episodes
+from lerobot_salt.tokenizers.chunking import chunk_episode, collate_episodes
 from lerobot_salt.tokenizers.normalization import ActionStats, normalize_actions
 
 
@@ -124,6 +119,30 @@ def test_load_episodes_errors(action_dataset, tmp_path):
     (tmp_path / "junk" / "file.txt").write_text("x")
     with pytest.raises(ValueError, match="not a LeRobotDataset"):
         load_episodes("local/junk", tmp_path / "junk")
+
+
+def test_load_episodes_without_data_files_is_both_error_kinds(action_dataset, tmp_path):
+    import shutil
+
+    from lerobot_salt.data.reading import MissingDataFilesError
+
+    root, _ = action_dataset
+    copy = tmp_path / "no_data"
+    shutil.copytree(root / "meta", copy / "meta")
+    # FileNotFoundError for the CLIs' one-line errors, ValueError as load_episodes raised before the merge.
+    with pytest.raises(MissingDataFilesError, match="no data files under data/") as err:
+        load_episodes("local/bridge_like", copy)
+    assert isinstance(err.value, FileNotFoundError) and isinstance(err.value, ValueError)
+
+
+def test_reading_names_moved_from_chunking_keep_working():
+    import lerobot_salt.data.reading as reading
+    import lerobot_salt.data.verbs as verbs
+    import lerobot_salt.tokenizers.chunking as chunking
+
+    for name in ("Episode", "INDEX_COLUMNS", "check_dataset_dir", "load_episodes", "split_episodes"):
+        assert getattr(chunking, name) is getattr(reading, name), name
+    assert verbs.episode_instructions is reading.episode_instructions
 
 
 def _tiny_dataset(root, n_episodes, bad=None):
