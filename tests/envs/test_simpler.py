@@ -307,7 +307,7 @@ def test_asset_dir_may_be_the_data_folder_itself(tmp_path):
 
 def test_renderer_and_exit_failures_become_clear_errors(carrot_env, monkeypatch, tmp_path):
     """No Vulkan -> SimplerRenderError naming the install step; ManiSkill's exit() -> SimplerAssetsError."""
-    from lerobot_salt.envs import simpler
+    from lerobot_salt.envs.simpler import maniskill
 
     carrot_env.maniskill_env  # noqa: B018  (mani_skill is imported with the shared assets)
     root = resolve_asset_root(SHARED_ASSETS)
@@ -315,13 +315,13 @@ def test_renderer_and_exit_failures_become_clear_errors(carrot_env, monkeypatch,
     def no_vulkan(*args, **kwargs):
         raise RuntimeError("vk::createInstanceUnique: ErrorIncompatibleDriver")
 
-    monkeypatch.setattr(simpler.gym, "make", no_vulkan)
-    with pytest.raises(simpler.SimplerRenderError, match=r"Mesa >= 25.*tools/install_system_deps\.sh"):
-        simpler.make_maniskill_env("carrot", root, "cpu", 5)
-    monkeypatch.setattr(simpler.gym, "make", lambda *a, **k: exit())
+    monkeypatch.setattr(maniskill.gym, "make", no_vulkan)
+    with pytest.raises(maniskill.SimplerRenderError, match=r"Mesa >= 25.*tools/install_system_deps\.sh"):
+        maniskill.make_maniskill_env("carrot", root, "cpu", 5)
+    monkeypatch.setattr(maniskill.gym, "make", lambda *a, **k: exit())
     with pytest.raises(SimplerAssetsError, match="refused to build 'carrot'"):
-        simpler.make_maniskill_env("carrot", root, "cpu", 5)
+        maniskill.make_maniskill_env("carrot", root, "cpu", 5)
     other = tmp_path / "other"
     (other / "data").mkdir(parents=True)
     with pytest.raises(SimplerAssetsError, match="already imported"):
-        simpler._point_maniskill_at(other)
+        maniskill._point_maniskill_at(other)
