@@ -53,6 +53,7 @@ from lerobot_salt.data.synthetic import (
     plan_episode,
 )
 from lerobot_salt.data.synthetic_render import Renderer
+from lerobot_salt.envs.rollouts import next_episode, vector_env
 from lerobot_salt.envs.synthetic.episodes import HORIZON, expert_actions, gripper_noise
 from lerobot_salt.envs.synthetic.success import CHECKS, judge
 from lerobot_salt.envs.synthetic.world import World
@@ -224,13 +225,9 @@ class SyntheticEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         """Start an episode: ``options["episode_id"]`` if given, else the schedule's next one."""
         super().reset(seed=seed)
-        options = options or {}
-        if "episode_id" in options:
-            episode_id, rollout = int(options["episode_id"]), None
-        else:
-            rollout = self._rollouts * self._num_envs + self._env_index
-            episode_id = rollout % self._episodes
-            self._rollouts += 1
+        episode_id, rollout, self._rollouts = next_episode(
+            options, self._rollouts, self._env_index, self._num_envs, self._episodes
+        )
         plan = self.episode_plan(episode_id)
         noise = gripper_noise(plan, self._eval_seed, episode_id, self._max_episode_steps)
         self.world = World(plan["scene"], plan["start"], noise)
@@ -420,8 +417,6 @@ class SaltSyntheticEnvConfig(EnvConfig):
         self, n_envs: int, use_async_envs: bool = False
     ) -> dict[str, dict[int, gym.vector.VectorEnv]]:
         """``{verb: {0: vector env of n_envs}}`` for every selected verb."""
-        from lerobot.envs.utils import _LazyAsyncVectorEnv
-
         if n_envs < 1:
             raise ValueError(f"n_envs must be >= 1, got {n_envs}")
         if self.episode_log == "auto":
@@ -441,12 +436,7 @@ class SaltSyntheticEnvConfig(EnvConfig):
         out: dict[str, dict[int, gym.vector.VectorEnv]] = {}
         for verb in self.verbs:
             fns = [partial(SyntheticEnv, verb, env_index=i, num_envs=n_envs, **kwargs) for i in range(n_envs)]
-            if use_async_envs and n_envs > 1:
-                probe = fns[0]()
-                vec = _LazyAsyncVectorEnv(fns, probe.observation_space, probe.action_space, probe.metadata)
-            else:
-                vec = gym.vector.SyncVectorEnv(fns)
-            out[verb] = {0: vec}
+            out[verb] = {0: vector_env(fns, use_async_envs)}
         return out
 
     def get_env_processors(self):
