@@ -19,19 +19,9 @@ from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 from PIL import Image
 
 from lerobot_salt.data import bridge
-from lerobot_salt.data.bridge import (
-    BridgeConvertConfig,
-    binarize_gripper,
-    check_bridge_keys,
-    convert_lerobot_v21,
-    convert_rlds,
-    crc32c,
-    iter_tfrecord,
-    load_rlds_layout,
-    masked_crc32c,
-    parse_example,
-    rename_features,
-)
+from lerobot_salt.data.bridge import BridgeConvertConfig, binarize_gripper, convert_rlds
+from lerobot_salt.data.bridge_v21 import check_bridge_keys, convert_lerobot_v21, rename_features
+from lerobot_salt.data.rlds import crc32c, iter_tfrecord, load_rlds_layout, masked_crc32c, parse_example
 
 SAMPLE = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "bridge_rlds_sample" / "1.0.0"
 TRAIN_SHARD = SAMPLE / "bridge_dataset-train.tfrecord-00000-of-00001"
@@ -797,3 +787,17 @@ def test_shipped_configs_parse():
         3,
         "../shared/data/bridge_rlds_sample/1.0.0",
     )
+
+
+def test_moved_names_keep_their_old_import_path():
+    """The v2.1 path and crc32c moved out of bridge.py; their old imports still give the same objects."""
+    from lerobot_salt.data import bridge_v21, rlds
+    from lerobot_salt.data.bridge import check_bridge_keys as old_check
+    from lerobot_salt.data.bridge import convert_lerobot_v21 as old_convert
+    from lerobot_salt.data.bridge import crc32c as old_crc
+    from lerobot_salt.data.bridge import rename_features as old_rename
+
+    assert old_convert is bridge_v21.convert_lerobot_v21 and old_check is bridge_v21.check_bridge_keys
+    assert old_rename is bridge_v21.rename_features and old_crc is rlds.crc32c
+    with pytest.raises(AttributeError, match="no attribute 'masked_crc32c'"):
+        bridge.masked_crc32c  # noqa: B018  (only the names someone imports from here are kept)
