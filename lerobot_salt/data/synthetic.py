@@ -216,6 +216,10 @@ class SyntheticConfig:
     paraphrase_prob: float = 0.35
     # Probability of a distractor prefix ("now ", "please ") and, independently, of a suffix.
     distractor_prob: float = 0.25
+    # Draw the 1-3 distractor objects on the table. False keeps every random draw (the same seed gives the
+    # same scenes, motions, instructions and actions) and only leaves them out of the scene: the camera then
+    # shows the manipulated thing and its goal alone (no instruction grounding needed to find the object).
+    distractors: bool = True
     # Processes that render and PNG-encode episodes while the main process writes (0: all in-process).
     num_workers: int = 2
     # "fast": LeRobot metadata + direct parquet writing (same files, ~8x faster); "lerobot": LeRobot's own
@@ -402,6 +406,8 @@ def plan_episode(
             raise ValueError(f"Unknown verb {name!r}; valid: {list(VERB_CLASSES)}")
     cfg = cfg or SyntheticConfig()
     sc = _sample_scene(rng, verb)
+    if not cfg.distractors:
+        sc["distractors"] = []
     start = np.concatenate(
         [rng.normal([0.27, 0.0, 0.16], [0.015, 0.02, 0.01]), rng.normal(0.0, 0.03, size=3)]
     )

@@ -173,17 +173,23 @@ def _range(stats: ActionStats, like: torch.Tensor) -> tuple[torch.Tensor, torch.
 
 
 def compute_action_stats(
-    actions: np.ndarray | torch.Tensor, gripper_dims: tuple[int, ...] = (6,), locate: Locate | None = None
+    actions: np.ndarray | torch.Tensor,
+    gripper_dims: tuple[int, ...] = (6,),
+    locate: Locate | None = None,
+    quantile: float = 0.01,
 ) -> ActionStats:
     """Quantile statistics of raw actions.
 
-    ``q01``, ``q99`` are ``torch.quantile`` at 0.01 / 0.99 per dimension (linear interpolation, as
-    ``np.quantile``'s default) computed in float64 and stored as float32.
+    ``q01``, ``q99`` are ``torch.quantile`` at ``quantile`` / ``1 - quantile`` per dimension (default 0.01 /
+    0.99, OpenVLA's and LeRobot's ``QUANTILES`` bounds; 0 gives min / max; linear interpolation, as
+    ``np.quantile``'s default) computed in float64 and stored as float32. The names stay ``q01`` / ``q99``
+    whatever the quantile: they are the bounds that map to -1 / +1.
 
     Args:
         actions: raw actions, shape (N, D), finite; gripper dims in ``[0, 1]`` (0 closed, 1 open).
         gripper_dims: binary dimensions; their stats are fixed to (0, 1).
         locate: names row ``i`` in error messages (e.g. its episode and frame); None says ``row i``.
+        quantile: lower bound quantile in ``[0, 0.5)``; the upper bound is ``1 - quantile``.
 
     Raises:
         ValueError: on an empty array, wrong rank, non-finite values, a gripper value outside ``[0, 1]``
@@ -195,8 +201,10 @@ def compute_action_stats(
     bad = [g for g in gripper_dims if not 0 <= g < a.shape[1]]
     if bad:
         raise ValueError(f"gripper_dims {bad} out of range for action_dim {a.shape[1]}")
+    if not 0.0 <= quantile < 0.5:
+        raise ValueError(f"stats quantile must be in [0, 0.5) (0.01: q01/q99, 0: min/max), got {quantile}")
     check_raw_actions(a, gripper_dims=tuple(gripper_dims), locate=locate, name="compute_action_stats")
-    q = torch.quantile(a, torch.tensor([0.01, 0.99], dtype=torch.float64), dim=0)
+    q = torch.quantile(a, torch.tensor([quantile, 1.0 - quantile], dtype=torch.float64), dim=0)
     q01, q99 = q[0].float(), q[1].float()
     for g in gripper_dims:
         q01[g], q99[g] = 0.0, 1.0

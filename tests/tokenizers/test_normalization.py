@@ -222,3 +222,23 @@ def test_processor_step_output_is_unchanged_on_valid_input():
     tok = BinTokenizer(BinConfig(), STATS)
     ids = out[TransitionKey.COMPLEMENTARY_DATA][ACTION_TOKENS]
     assert torch.equal(ids, tok.encode(x.clamp(-1, 1)).ids)
+
+
+def test_stats_quantile_sets_the_bounds_min_max_at_zero():
+    rng = np.random.default_rng(0)
+    a = np.concatenate([rng.normal(0.0, 0.01, (500, 7)), [[0.5, -0.4, 0.0, 1.0, 0.0, 0.0, 0.0]]])
+    a[:, 6] = rng.integers(0, 2, len(a))
+    wide = compute_action_stats(a, quantile=0.0)
+    np.testing.assert_allclose(wide.q01[:6].numpy(), a[:, :6].min(0), rtol=1e-6)
+    np.testing.assert_allclose(wide.q99[:6].numpy(), a[:, :6].max(0), rtol=1e-6)
+    assert (wide.q01[6].item(), wide.q99[6].item()) == (0.0, 1.0)  # the gripper keeps its fixed range
+    # The default is q01 / q99: the one outlier per dim lies outside it and is clipped, but not at min/max.
+    default = compute_action_stats(a)
+    assert default.q99[0] < 0.1 < wide.q99[0] == pytest.approx(0.5)
+    x = torch.tensor(a[-1:], dtype=torch.float32)
+    assert normalize_actions(x, default)[0, 0] == 1.0
+    np.testing.assert_allclose(
+        unnormalize_actions(normalize_actions(x, wide), wide)[0, :6], x[0, :6], atol=1e-6
+    )
+    with pytest.raises(ValueError, match=r"stats quantile must be in \[0, 0.5\)"):
+        compute_action_stats(a, quantile=0.5)

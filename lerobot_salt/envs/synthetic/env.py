@@ -167,6 +167,8 @@ class SyntheticEnv(gym.Env):
         max_steps: steps per episode (judged at the last).
         instructions: templates per verb replacing the generator's instructions (None: the generator's).
         episode_log: append one JSON line per finished episode to this file (None: no log).
+        distractors: draw the scene's distractor objects (False: the same episodes without them, as a dataset
+            made with ``--distractors=false``).
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": FPS}
@@ -184,6 +186,7 @@ class SyntheticEnv(gym.Env):
         max_steps: int = HORIZON,
         instructions: dict[str, list[str]] | None = None,
         episode_log: str | None = None,
+        distractors: bool = True,
     ):
         super().__init__()
         self.verb = resolve_verbs([verb])[0]
@@ -194,6 +197,7 @@ class SyntheticEnv(gym.Env):
         self._episodes, self._env_index, self._num_envs = episodes, env_index, num_envs
         self._image_size, self._render_size = image_size, render_size
         self._eval_seed, self._instructions, self._episode_log = eval_seed, instructions, episode_log
+        self._distractors = distractors
         self._rollouts = 0
         self._episode: dict[str, Any] | None = None
         self.observation_space = spaces.Dict(
@@ -209,7 +213,7 @@ class SyntheticEnv(gym.Env):
     def episode_plan(self, episode_id: int) -> dict:
         """The scene, start, expert actions, gripper noise and instruction of episode ``episode_id``."""
         plan = plan_episode(episode_rng(self._eval_seed, episode_id), self.verb, SyntheticConfig(
-            image_size=self._image_size))  # fmt: skip
+            image_size=self._image_size, distractors=self._distractors))  # fmt: skip
         if self._instructions is not None:
             templates = self._instructions[self.verb]
             pick = np.random.default_rng([self._eval_seed, episode_id, 2]).integers(len(templates))
@@ -377,6 +381,8 @@ class SaltSyntheticEnvConfig(EnvConfig):
     # Append one JSON line per finished episode (flags and checks) to this file; the report reads it. "auto":
     # <lerobot-eval's --output_dir>/episodes.jsonl when lerobot-eval builds the env, else no log; None: no log.
     episode_log: str | None = "auto"
+    # Draw the distractor objects (the training dataset's --distractors; the same episodes either way).
+    distractors: bool = True
     fps: int = FPS
     features: dict[str, PolicyFeature] = field(default_factory=dict)
     features_map: dict[str, str] = field(default_factory=dict)
@@ -410,6 +416,7 @@ class SaltSyntheticEnvConfig(EnvConfig):
         return {
             "episodes": self.episodes, "image_size": self.image_size, "render_size": self.render_size,
             "eval_seed": self.eval_seed, "max_steps": self.max_steps, "episode_log": self.episode_log,
+            "distractors": self.distractors,
             "instructions": load_instructions(self.instructions, self.verbs) if self.instructions else None,
         }  # fmt: skip
 
