@@ -159,17 +159,19 @@ def _refuse_foreign(
         )
 
 
-def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
-    """Write ``text`` to ``path`` through a sibling temp file and ``os.replace`` (the temp is removed on error).
+def atomic_write(path: str | os.PathLike, write: Callable[[Path], Any]) -> Path:
+    """Create ``path`` whole or not at all: ``write(tmp)`` fills a sibling temp file, then ``os.replace``.
 
-    The file gets the mode a plain ``open(path, "w")`` would (0666 minus the umask), not ``mkstemp``'s 0600.
+    The temp file keeps ``path``'s suffix (a writer that picks its format from the name, such as matplotlib's
+    ``savefig``, sees the right one) and is removed when ``write`` fails. The file gets the mode a plain
+    ``open(path, "w")`` would (0666 minus the umask), not ``mkstemp``'s 0600.
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=path.suffix, dir=path.parent)
+    os.close(fd)
     try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
+        write(Path(tmp))
         chmod_like_umask(tmp)
         os.replace(tmp, path)
     finally:
@@ -178,6 +180,57 @@ def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
     return path
 
 
+def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
+    """Write ``text`` to ``path`` atomically (:func:`atomic_write`)."""
+    return atomic_write(path, lambda tmp: tmp.write_text(text))
+
+
 def atomic_write_json(path: str | os.PathLike, payload: Any, indent: int = 2) -> Path:
     """Write ``payload`` as JSON to ``path`` atomically (:func:`atomic_write_text`)."""
     return atomic_write_text(path, json.dumps(payload, indent=indent))
+
+
+def atomic_save_figure(fig: Any, path: str | os.PathLike, **savefig_kwargs: Any) -> Path:
+    """``fig.savefig(path, **savefig_kwargs)`` atomically (:func:`atomic_write`); the figure stays open."""
+    return atomic_write(path, lambda tmp: fig.savefig(tmp, **savefig_kwargs))
+
+
+@contextmanager
+def staged_directory(
+    target: str | os.PathLike, check: Callable[[Path], None] | None = None
+) -> Iterator[Path]:
+    """Yield a path (not yet created) beside ``target``; on success it becomes ``target``, whole.
+
+    The caller builds a directory at the yielded path (a dataset writer creates it). On success ``check``
+    (when given) runs again on ``target`` (it may have changed while the body ran), an empty ``target``
+    folder is removed, and the build is renamed into place. A ``target`` that still exists then (one the
+    caller's check allowed to be replaced) is swapped out first and removed afterwards; if the swap fails it
+    is put back. On error or success the temp holder (and a replaced ``target``) is removed, so nothing
+    half-built is ever left under the final name.
+
+    Args:
+        target: the final directory; its parent is created when missing.
+        check: ``check(target)`` raises when ``target`` may not be replaced (e.g. ``FileExistsError``).
+    """
+    target = Path(target)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    holder = Path(tempfile.mkdtemp(prefix=f".{target.name}.partial-", dir=target.parent))
+    build = holder / target.name
+    try:
+        yield build
+        if check is not None:
+            check(target)
+        if target.is_dir() and not target.is_symlink() and not any(target.iterdir()):
+            target.rmdir()
+        if target.exists():  # a replace the check allowed: swap, then the old copy goes with the holder
+            os.replace(target, holder / "replaced")
+            try:
+                os.replace(build, target)
+            except OSError:
+                os.replace(holder / "replaced", target)  # put the old directory back before cleaning up
+                raise
+        else:
+            os.rename(build, target)
+        chmod_like_umask(target)
+    finally:
+        shutil.rmtree(holder, ignore_errors=True)

@@ -150,3 +150,61 @@ def test_atomic_write_json_replaces_whole_files_only(tmp_path):
         atomic_write_json(path, {"a": object()})  # not serializable: the old file stays
     assert json.loads(path.read_text()) == {"a": 1}
     assert sorted(p.name for p in path.parent.iterdir()) == ["info.json"]  # no temp file left
+
+
+def test_atomic_save_figure_writes_a_whole_png_or_leaves_the_old_one(tmp_path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from lerobot_salt.atomic import atomic_save_figure
+
+    path = tmp_path / "plots" / "curve.png"
+    fig, ax = plt.subplots(figsize=(2, 2))
+    ax.plot([0, 1], [1, 0])
+    old = os.umask(0o027)
+    try:
+        assert atomic_save_figure(fig, path, dpi=50) == path
+    finally:
+        os.umask(old)
+    first = path.read_bytes()
+    assert first.startswith(b"\x89PNG") and mode(path) == 0o640  # the umask's mode, not mkstemp's 0600
+    with pytest.raises(ValueError):
+        atomic_save_figure(fig, path, format="no-such-format")
+    plt.close(fig)
+    assert path.read_bytes() == first  # the failed save left the old figure
+    assert sorted(p.name for p in path.parent.iterdir()) == ["curve.png"]  # and no temp file
+
+
+def test_staged_directory_renames_whole_swaps_when_allowed_and_keeps_target_on_error(tmp_path):
+    from lerobot_salt.atomic import staged_directory
+
+    target = tmp_path / "dataset"
+    with staged_directory(target) as build:
+        assert not build.exists() and build.parent.parent == tmp_path
+        build.mkdir()
+        (build / "a.txt").write_text("1")
+    assert (target / "a.txt").read_text() == "1"
+
+    def refuse(t):
+        raise FileExistsError(f"{t} is taken")
+
+    with pytest.raises(FileExistsError, match="is taken"), staged_directory(target, check=refuse) as build:
+        build.mkdir()
+        (build / "a.txt").write_text("2")
+    assert (target / "a.txt").read_text() == "1"  # refused at commit: the old directory is untouched
+    with pytest.raises(RuntimeError), staged_directory(target) as build:
+        build.mkdir()
+        raise RuntimeError("writer crashed")
+    with staged_directory(target, check=lambda t: None) as build:  # a replace the check allows: swapped
+        build.mkdir()
+        (build / "b.txt").write_text("3")
+    assert sorted(p.name for p in target.iterdir()) == ["b.txt"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["dataset"]  # no holder or replaced copy left
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    with staged_directory(empty) as build:  # an empty folder is simply replaced
+        build.mkdir()
+        (build / "c.txt").write_text("4")
+    assert (empty / "c.txt").read_text() == "4"

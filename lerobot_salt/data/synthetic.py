@@ -45,9 +45,10 @@ add_frame/save_episode writer needs ~185 s of CPU: see docs/synthetic.md).
 
 Layout: this module is the public entry (config, verb classes, vocabulary, scene sampling, instructions,
 :func:`plan_episode`, :func:`generate_episode`, :func:`make_dataset`) and re-exports the public names of its siblings:
-:mod:`lerobot_salt.data.synthetic_motion` (schema keys, motion primitives, verb scripts, rollout),
-:mod:`lerobot_salt.data.synthetic_render` (PIL camera frames) and :mod:`lerobot_salt.data.synthetic_io`
-(fast parquet writer, LeRobot reference writer, summary and plots).
+:mod:`lerobot_salt.data.schema` (FPS, robot type, feature keys), :mod:`lerobot_salt.data.synthetic_motion`
+(motion primitives, verb scripts, rollout), :mod:`lerobot_salt.data.synthetic_render` (PIL camera frames),
+:mod:`lerobot_salt.data.synthetic_io` (fast parquet writer, LeRobot reference writer) and, for one release,
+:mod:`lerobot_salt.analysis.dataset_summary` (summary and plots of any dataset, moved out of the writer).
 """
 
 from __future__ import annotations
@@ -56,8 +57,6 @@ import json
 import logging
 import math
 import os
-import shutil
-import tempfile
 import time
 from collections import Counter
 from dataclasses import dataclass, field, fields
@@ -65,31 +64,19 @@ from pathlib import Path
 
 import numpy as np
 
-from lerobot_salt.data.synthetic_io import (
+# The dataset summary moved to lerobot_salt.analysis.dataset_summary; re-exported here for one release.
+from lerobot_salt.analysis.dataset_summary import (
     LOW_Z,
-    ROBOT_TYPE,
-    SYNTHETIC_FILE,
-    _write_fast,
-    _write_lerobot,
-    dataset_features,
     format_summary,
     motion_features,
     plot_summary,
     summarize,
     write_summary,
 )
-from lerobot_salt.data.synthetic_motion import (
-    _SCRIPTS,
-    ACTION_KEY,
-    FPS,
-    IMAGE_KEY,
-    MOTION_ONLY_GROUPS,
-    STATE_KEY,
-    STATE_NAMES,
-    _fit_length,
-    _rollout,
-    _Script,
-)
+from lerobot_salt.atomic import staged_directory
+from lerobot_salt.data.schema import ACTION_KEY, FPS, IMAGE_KEY, ROBOT_TYPE, STATE_KEY, STATE_NAMES
+from lerobot_salt.data.synthetic_io import SYNTHETIC_FILE, dataset_features, write_fast, write_lerobot
+from lerobot_salt.data.synthetic_motion import MOTION_ONLY_GROUPS, VERB_SCRIPTS, Script, fit_length, rollout
 from lerobot_salt.data.synthetic_render import render_frames
 from lerobot_salt.data.verbs import VerbLabels
 from lerobot_salt.envs.synthetic.world import GRIPPER_NOISE, run_actions, world_state
@@ -100,7 +87,7 @@ __all__ = [
     "SYNTHETIC_FILE", "VERB_CLASSES", "VERB_KIND", "VERB_WEIGHTS", "VOCABULARY", "SyntheticConfig",
     "dataset_features", "episode_rng", "episode_verbs", "format_summary", "generate_episode",
     "generator_config", "instruction_corpus", "make_dataset", "make_instruction", "motion_features", "plan_episode",
-    "plot_summary", "render_frames", "summarize", "verb_counts", "write_summary",
+    "plot_summary", "render_frames", "sample_scene", "summarize", "verb_counts", "write_summary",
 ]  # fmt: skip
 
 logger = logging.getLogger(__name__)
@@ -287,7 +274,7 @@ def _sample_goal(rng: np.random.Generator, o: np.ndarray, dist: tuple[float, flo
             return d
 
 
-def _sample_scene(rng: np.random.Generator, verb: str) -> dict:
+def sample_scene(rng: np.random.Generator, verb: str) -> dict:
     """Object, goal and per-episode heights; verbs of one motion-only group draw them identically."""
     kind = VERB_KIND[verb]
     things, places = VOCABULARY[kind]
@@ -402,21 +389,21 @@ def plan_episode(
     """
     script_verb = script_verb or verb
     for name in (verb, script_verb):
-        if name not in _SCRIPTS:
+        if name not in VERB_SCRIPTS:
             raise ValueError(f"Unknown verb {name!r}; valid: {list(VERB_CLASSES)}")
     cfg = cfg or SyntheticConfig()
-    sc = _sample_scene(rng, verb)
+    sc = sample_scene(rng, verb)
     if not cfg.distractors:
         sc["distractors"] = []
     start = np.concatenate(
         [rng.normal([0.27, 0.0, 0.16], [0.015, 0.02, 0.01]), rng.normal(0.0, 0.03, size=3)]
     )
-    script = _Script(rng, start, speed=rng.uniform(1.0, 1.5))
+    script = Script(rng, start, speed=rng.uniform(1.0, 1.5))
     script.idle(int(rng.integers(0, 4)))
-    _SCRIPTS[script_verb](script, sc, rng)
+    VERB_SCRIPTS[script_verb](script, sc, rng)
     script.idle(int(rng.integers(1, 3)))  # come to rest: the last frames show the final state
-    segments = _fit_length(script.segments, script, cfg.min_length, cfg.max_length)
-    roll = _rollout(segments, start, rng, cfg.noise)
+    segments = fit_length(script.segments, script, cfg.min_length, cfg.max_length)
+    roll = rollout(segments, start, rng, cfg.noise)
     poses = roll["poses"]  # (F+1, 6)
     action = np.concatenate([np.diff(poses, axis=0), roll["grip"][:, None]], axis=1).astype(np.float32)
     gripper_noise = rng.normal(0.0, GRIPPER_NOISE, size=len(poses))
@@ -528,16 +515,14 @@ def make_dataset(
 
     root = Path(root)
     _check_output(root, overwrite)
-    root.parent.mkdir(parents=True, exist_ok=True)
-    work = Path(tempfile.mkdtemp(prefix=f".{root.name}.", suffix=".partial", dir=root.parent))
-    try:
-        build = work / root.name
+    # Built beside root and renamed into place whole; with overwrite, the old dataset is swapped out last.
+    with staged_directory(root, check=lambda r: _check_output(r, overwrite)) as build:
         start = time.perf_counter()
         verbs = episode_verbs(cfg)
         episodes = [
             generate_episode(episode_rng(cfg.seed, i), v, cfg, render=False) for i, v in enumerate(verbs)
         ]
-        write = _write_fast if cfg.writer == "fast" else _write_lerobot
+        write = write_fast if cfg.writer == "fast" else write_lerobot
         with tqdm(total=len(episodes), desc="synthetic episodes", unit="ep") as progress:
             write(build, repo_id, cfg, episodes, progress)
         counts = Counter(verbs)
@@ -555,15 +540,4 @@ def make_dataset(
             "Wrote %d episodes, %d frames (%d verb classes) in %.1f s", len(episodes), frames, len(classes),
             time.perf_counter() - start,
         )  # fmt: skip
-        if root.exists():  # overwrite: swap, then the replaced copy goes with the temp dir
-            os.replace(root, work / "replaced")
-            try:
-                os.replace(build, root)
-            except OSError:
-                os.replace(work / "replaced", root)  # put the old dataset back before cleaning up
-                raise
-        else:
-            os.replace(build, root)
-    finally:
-        shutil.rmtree(work, ignore_errors=True)
     return root

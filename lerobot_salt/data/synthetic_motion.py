@@ -1,15 +1,15 @@
 """Motion of the synthetic Bridge-like episodes: primitives, verb scripts and their rollout.
 
-A verb's episode is a script (:class:`_Script`): a list of segments (:class:`_Segment`), each interpolating the
+A verb's episode is a script (:class:`Script`): a list of segments (:class:`Segment`), each interpolating the
 end-effector pose with a speed profile (``_PROFILES``), an optional height arc and lateral oscillation, and
-holding a gripper command. ``_SCRIPTS`` maps every verb class to the function that builds its segments from a
-scene (see :func:`lerobot_salt.data.synthetic._sample_scene`); :func:`_fit_length` fits the script into the
-configured length and :func:`_rollout` integrates it into poses with smooth AR(1) noise, whose differences (and
+holding a gripper command. ``VERB_SCRIPTS`` maps every verb class to the function that builds its segments from a
+scene (see :func:`lerobot_salt.data.synthetic.sample_scene`); :func:`fit_length` fits the script into the
+configured length and :func:`rollout` integrates it into poses with smooth AR(1) noise, whose differences (and
 the segments' gripper commands) are the episode's actions. What those actions do to the gripper and the objects
 is not scripted: the world (:mod:`lerobot_salt.envs.synthetic.world`) executes them.
 
-This module also holds the episode schema shared by the renderer and the writer (``FPS``, the feature keys,
-``STATE_NAMES``) and ``MOTION_ONLY_GROUPS``, the verbs whose scripts share start and end distributions.
+This module also holds ``MOTION_ONLY_GROUPS``, the verbs whose scripts share start and end distributions (the
+episode schema, ``FPS`` and the feature keys, is :mod:`lerobot_salt.data.schema`).
 The public entry is :mod:`lerobot_salt.data.synthetic`, which re-exports the public names.
 """
 
@@ -22,12 +22,12 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.signal import lfilter
 
-# The episode schema (BridgeV2's, see lerobot_salt.data.synthetic), shared by the renderer and writer.
-FPS = 5
-IMAGE_KEY = "observation.images.image_0"
-STATE_KEY = "observation.state"
-ACTION_KEY = "action"
-STATE_NAMES = ["x", "y", "z", "roll", "pitch", "yaw", "gripper"]
+# The episode schema moved to lerobot_salt.data.schema (one source for every dataset); kept here for one release.
+from lerobot_salt.data.schema import ACTION_KEY as ACTION_KEY
+from lerobot_salt.data.schema import FPS as FPS
+from lerobot_salt.data.schema import IMAGE_KEY as IMAGE_KEY
+from lerobot_salt.data.schema import STATE_KEY as STATE_KEY
+from lerobot_salt.data.schema import STATE_NAMES as STATE_NAMES
 
 # Verbs whose start and end states share one distribution: within a group only the motion tells them apart.
 MOTION_ONLY_GROUPS: dict[str, tuple[str, ...]] = {
@@ -55,7 +55,9 @@ _PROFILES: dict[str, Callable[[np.ndarray], np.ndarray]] = {
 
 
 @dataclass
-class _Segment:
+class Segment:
+    """One piece of a script: ``steps`` frames from pose ``start`` to ``end`` holding one gripper command."""
+
     steps: int
     start: np.ndarray  # (6,) EE pose at the segment start
     end: np.ndarray  # (6,) EE pose at the segment end
@@ -65,27 +67,29 @@ class _Segment:
     osc: tuple[float, float] = (0.0, 0.0)  # lateral oscillation (amplitude m, cycles)
 
 
-class _Script:
+class Script:
     """Builds an episode's segments; every duration is scaled by the episode speed and jittered."""
 
     def __init__(self, rng: np.random.Generator, start: np.ndarray, speed: float):
         self.rng, self.speed = rng, speed
         self.pose = start.copy()
-        self.segments: list[_Segment] = []
+        self.segments: list[Segment] = []
         self.grip = 1.0
 
     def move(self, xyz=None, rpy=None, steps=5, profile="minjerk", arc=0.0, osc=(0.0, 0.0), jitter=True):
+        """Append a segment from the current pose to ``xyz`` / ``rpy`` (unchanged where None)."""
         end = self.pose.copy()
         if xyz is not None:
             end[:3] = xyz
         if rpy is not None:
             end[3:] = rpy
         n = steps * self.speed * self.rng.uniform(0.85, 1.15) if jitter else steps
-        seg = _Segment(max(1, round(n)), self.pose, end, self.grip, profile, arc, osc)
+        seg = Segment(max(1, round(n)), self.pose, end, self.grip, profile, arc, osc)
         self.segments.append(seg)
         self.pose = end
 
     def idle(self, steps: int) -> None:
+        """Hold the pose for ``steps`` frames (not speed-scaled)."""
         if steps > 0:
             self.move(steps=steps, profile="linear", jitter=False)
 
@@ -95,6 +99,7 @@ class _Script:
         self.move(steps=steps, profile="linear")
 
     def release(self, steps: int) -> None:
+        """Open the gripper where it is."""
         self.grip = 1.0
         self.move(steps=steps, profile="linear")
 
@@ -108,7 +113,8 @@ def _at(xy: np.ndarray, z: float) -> np.ndarray:
     return np.array([xy[0], xy[1], z])
 
 
-def _unit(v: np.ndarray) -> np.ndarray:
+def unit_vector(v: np.ndarray) -> np.ndarray:
+    """``v`` scaled to length 1 (a zero vector stays ~0)."""
     return v / max(float(np.linalg.norm(v)), 1e-9)
 
 
@@ -118,13 +124,13 @@ def _unit(v: np.ndarray) -> np.ndarray:
 # the gripper open and the wrist back to a neutral orientation.
 
 
-def _approach_and_grasp(s: _Script, sc: dict, z_grasp: float, hover_steps=6, descend_steps=3, grasp_steps=2):
+def _approach_and_grasp(s: Script, sc: dict, z_grasp: float, hover_steps=6, descend_steps=3, grasp_steps=2):
     s.move(_at(sc["o"], sc["hover"]), steps=hover_steps)
     s.move(_at(sc["o"], z_grasp), steps=descend_steps)
     s.grasp(grasp_steps)
 
 
-def _retreat(s: _Script, xy: np.ndarray, sc: dict, steps=4) -> None:
+def _retreat(s: Script, xy: np.ndarray, sc: dict, steps=4) -> None:
     s.move(_at(xy, sc["retreat"]), sc["neutral"], steps=steps)
 
 
@@ -162,7 +168,7 @@ def _script_place(s, sc, rng):
 
 
 def _script_push(s, sc, rng):
-    u, r = _unit(sc["d"] - sc["o"]), sc["radius"]
+    u, r = unit_vector(sc["d"] - sc["o"]), sc["radius"]
     behind, z = sc["o"] - u * (r + 0.03), rng.uniform(0.012, 0.025)
     s.move(_at(behind, sc["hover"]), steps=6)
     s.move(_at(behind, z), steps=3)
@@ -181,7 +187,7 @@ def _script_slide(s, sc, rng):
 
 
 def _script_sweep(s, sc, rng):
-    u = _unit(sc["d"] - sc["o"])
+    u = unit_vector(sc["d"] - sc["o"])
     z = rng.uniform(0.012, 0.03)
     s.move(_at(sc["o"] - u * 0.04, sc["hover"]), steps=6)
     s.move(_at(sc["o"] - u * 0.04, z), steps=3)
@@ -295,7 +301,7 @@ def _script_unzip(s, sc, rng):
     _retreat(s, sc["d"], sc)
 
 
-_SCRIPTS: dict[str, Callable[[_Script, dict, np.random.Generator], None]] = {
+VERB_SCRIPTS: dict[str, Callable[[Script, dict, np.random.Generator], None]] = {
     "put": _script_put, "move": _script_move, "pick up": _script_pick_up, "place": _script_place,
     "push": _script_push, "slide": _script_slide, "flip": _script_flip, "turn": _script_turn,
     "open": _script_open, "close": _script_close, "sweep": _script_sweep, "fold": _script_fold,
@@ -308,7 +314,7 @@ _SCRIPTS: dict[str, Callable[[_Script, dict, np.random.Generator], None]] = {
 # From a script to the episode's actions: length fitting and pose rollout.
 
 
-def _fit_length(segments: list[_Segment], s: _Script, min_length: int, max_length: int) -> list[_Segment]:
+def fit_length(segments: list[Segment], s: Script, min_length: int, max_length: int) -> list[Segment]:
     """Time-scale the script down to ``max_length`` frames or pad it with idle frames up to ``min_length``."""
     total = sum(seg.steps for seg in segments)
     if total > max_length:
@@ -325,7 +331,7 @@ def _fit_length(segments: list[_Segment], s: _Script, min_length: int, max_lengt
     return segments
 
 
-def _rollout(segments: list[_Segment], start: np.ndarray, rng: np.random.Generator, noise: float) -> dict:
+def rollout(segments: list[Segment], start: np.ndarray, rng: np.random.Generator, noise: float) -> dict:
     """Integrate segments into F+1 poses (the last one unrecorded) and the F gripper commands."""
     poses, grip = [start[None]], []
     for seg in segments:
@@ -334,7 +340,7 @@ def _rollout(segments: list[_Segment], start: np.ndarray, rng: np.random.Generat
         p = seg.start + s[:, None] * (seg.end - seg.start)  # (n, 6)
         p[:, 2] += seg.arc * np.sin(np.pi * s)
         if seg.osc[0] > 0:
-            u = _unit(seg.end[:2] - seg.start[:2])
+            u = unit_vector(seg.end[:2] - seg.start[:2])
             lateral = seg.osc[0] * np.sin(2 * np.pi * seg.osc[1] * tau)  # (n,)
             p[:, :2] += lateral[:, None] * np.array([-u[1], u[0]])
         poses.append(p)

@@ -13,14 +13,14 @@ from collections.abc import Iterator
 import numpy as np
 from PIL import Image, ImageDraw
 
-from lerobot_salt.data.synthetic_motion import STATE_KEY, _unit
+from lerobot_salt.data.synthetic_motion import STATE_KEY, unit_vector
 
 
 class _Camera:
     def __init__(self, size: int, jitter: np.ndarray):
         self.eye = np.array([-0.10, 0.0, 0.50]) + jitter
-        forward = _unit(np.array([0.33, 0.0, 0.0]) - self.eye)
-        right = _unit(np.cross(forward, [0.0, 0.0, 1.0]))
+        forward = unit_vector(np.array([0.33, 0.0, 0.0]) - self.eye)
+        right = unit_vector(np.cross(forward, [0.0, 0.0, 1.0]))
         self.rot = np.stack([right, np.cross(right, forward), forward])  # (3, 3) world -> camera
         self.focal, self.center = 1.7 * size, size / 2
 
@@ -90,7 +90,7 @@ def _background(sc: dict, cam: _Camera, size: int) -> Image.Image:
         body = _rect(np.array([sc["cabinet_x"] + 0.07, o[1]]), (0.07, 0.08), 0.0, 0.06)
         draw.polygon(cam.project(body), fill=_rgb(0.6 * sc["obj_color"]))
     elif kind == "zipper":
-        mid, u = 0.5 * (o + d), _unit(d - o)
+        mid, u = 0.5 * (o + d), unit_vector(d - o)
         half = (0.5 * np.linalg.norm(d - o) + 0.03, 0.05)
         draw.polygon(cam.project(_rect(mid, half, math.atan2(u[1], u[0]), 0.02)), fill=_rgb(sc["obj_color"]))
         draw.line(cam.project(np.array([[*o, 0.021], [*d, 0.021]])), fill=(20, 20, 20), width=1)
@@ -125,7 +125,7 @@ def _draw_object(draw: ImageDraw.ImageDraw, sc: dict, obj: np.ndarray, cam: _Cam
         flap = np.array([[*side1, 0.003], [*xy, z], [*side2, 0.003]])
         draw.polygon(cam.project(flap), fill=_rgb(0.8 * color + 0.2 * 255))
     elif kind == "sheet":
-        u = _unit(sc["d"] - sc["o"])
+        u = unit_vector(sc["d"] - sc["o"])
         draw.polygon(
             cam.project(_rect(xy + 0.04 * u, (0.045, 0.045), math.atan2(u[1], u[0]), z)), fill=_rgb(color)
         )

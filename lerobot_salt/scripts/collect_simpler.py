@@ -34,13 +34,8 @@ start, seed and length).
 import dataclasses
 import json
 import logging
-import os
-import shutil
-import tempfile
 import time
 from collections import Counter
-from collections.abc import Iterator
-from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -49,9 +44,10 @@ import numpy as np
 from lerobot.configs import parser
 from lerobot.utils.utils import init_logging
 
-from lerobot_salt.atomic import atomic_write_json, chmod_like_umask
-from lerobot_salt.data.bridge import ACTION_KEY, FPS, IMAGE_PREFIX, ROBOT_TYPE, STATE_KEY, bridge_features
+from lerobot_salt.atomic import atomic_write_json, staged_directory
+from lerobot_salt.data.bridge import bridge_features
 from lerobot_salt.data.rlds import RLDSLayout
+from lerobot_salt.data.schema import ACTION_KEY, FPS, IMAGE_PREFIX, ROBOT_TYPE, STATE_KEY
 from lerobot_salt.data.verbs import VerbLabels, normalize_instruction, verb_from_words
 from lerobot_salt.envs.simpler import (
     SIMPLER_TASKS,
@@ -169,26 +165,6 @@ def _check_output_dir(path: Path) -> None:
         )
     if any(path.iterdir()):
         raise FileExistsError(f"--output_dir={path} is not empty; choose a new or empty folder")
-
-
-@contextmanager
-def staged_directory(target: Path) -> Iterator[Path]:
-    """A sibling temp folder (not yet created) renamed to ``target`` on success, removed on error.
-
-    ``target`` must not exist or be an empty folder (:func:`_check_output_dir`); nothing else is touched.
-    """
-    target.parent.mkdir(parents=True, exist_ok=True)
-    holder = Path(tempfile.mkdtemp(prefix=f".{target.name}.partial-", dir=target.parent))
-    staging = holder / "dataset"
-    try:
-        yield staging
-        _check_output_dir(target)  # nothing appeared there meanwhile
-        if target.exists():
-            target.rmdir()
-        os.rename(staging, target)
-        chmod_like_umask(target)
-    finally:
-        shutil.rmtree(holder, ignore_errors=True)
 
 
 def _make_env(cfg: CollectEnvConfig, task: str) -> SimplerWidowXEnv:
@@ -329,7 +305,7 @@ def collect(cfg: CollectSimplerConfig) -> dict[str, Any]:
     summary: dict[str, Any] = {"tasks": {}, "episodes": []}
     episode_tasks: list[str] = []
     start_all = time.perf_counter()
-    with staged_directory(output_dir) as staging, SuppressProgressBars():
+    with staged_directory(output_dir, check=_check_output_dir) as staging, SuppressProgressBars():
         dataset = LeRobotDataset.create(
             repo_id=cfg.repo_id, fps=FPS, features=features, root=staging, robot_type=ROBOT_TYPE,
             use_videos=False,

@@ -59,17 +59,11 @@ import torch
 from lerobot.configs import parser
 from lerobot.utils.utils import init_logging
 
+from lerobot_salt.analysis.dataset_summary import format_summary, write_summary
 from lerobot_salt.analysis.probes import ProbeConfig, load_labeled_episodes, probe_tokenizer
 from lerobot_salt.atomic import atomic_write_json, atomic_write_text
 from lerobot_salt.data.reading import episode_instructions, split_episodes
-from lerobot_salt.data.synthetic import (
-    SYNTHETIC_FILE,
-    SyntheticConfig,
-    format_summary,
-    generator_config,
-    make_dataset,
-    write_summary,
-)
+from lerobot_salt.data.synthetic import SYNTHETIC_FILE, SyntheticConfig, generator_config, make_dataset
 from lerobot_salt.data.verbs import LABELS_FILE
 from lerobot_salt.lm.builder import BUILD_INFO_NAME, LMPretrainConfig, build_instruction_lm
 from lerobot_salt.policies.salt_minivla.backbones import build_tiny_vision_towers

@@ -25,7 +25,8 @@ from pathlib import Path
 from lerobot.configs import parser
 from lerobot.utils.utils import init_logging
 
-from lerobot_salt.data.synthetic import SyntheticConfig, format_summary, make_dataset, write_summary
+from lerobot_salt.analysis.dataset_summary import format_summary, write_summary
+from lerobot_salt.data.synthetic import SyntheticConfig, make_dataset
 
 
 @dataclass

@@ -14,6 +14,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
+from lerobot_salt.analysis.dataset_summary import motion_features
 from lerobot_salt.data.synthetic import (
     ACTION_KEY,
     IMAGE_KEY,
@@ -23,13 +24,12 @@ from lerobot_salt.data.synthetic import (
     STATE_KEY,
     VERB_CLASSES,
     SyntheticConfig,
-    _sample_scene,
     episode_verbs,
     generate_episode,
     instruction_corpus,
     make_dataset,
     make_instruction,
-    motion_features,
+    sample_scene,
     verb_counts,
 )
 from lerobot_salt.data.verbs import VerbLabels
@@ -142,7 +142,7 @@ def test_instruction_corpus_covers_every_generated_word(synthetic_dataset):
     corpus = instruction_corpus()
     vocabulary = {w for text in corpus for w in re.findall(r"[a-z]+", text.lower())}
     rng = np.random.default_rng(0)
-    tasks = [make_instruction(rng, _sample_scene(rng, v), 0.5, 0.5) for v in VERB_CLASSES for _ in range(30)]
+    tasks = [make_instruction(rng, sample_scene(rng, v), 0.5, 0.5) for v in VERB_CLASSES for _ in range(30)]
     tasks += list(pq.read_table(synthetic_dataset.root / "meta" / "tasks.parquet").to_pandas().index)
     missing = {w for text in tasks for w in re.findall(r"[a-z]+", text.lower())} - vocabulary
     assert not missing
@@ -156,7 +156,7 @@ def test_instruction_corpus_covers_every_generated_word(synthetic_dataset):
 
 def test_paraphrase_and_distractor_rates():
     rng = np.random.default_rng(1)
-    texts = [make_instruction(rng, _sample_scene(rng, "put"), 0.35, 0.25) for _ in range(600)]
+    texts = [make_instruction(rng, sample_scene(rng, "put"), 0.35, 0.25) for _ in range(600)]
     canonical = re.compile(r"^(now |please |next, |robot, |can you )?put the .+ on the .+")
     paraphrased = np.mean([not canonical.match(t) for t in texts])
     # A paraphrase template (none matches the canonical pattern) is drawn with p = 0.35: 3 binomial SEs.
@@ -476,3 +476,17 @@ def test_dataset_seed_cannot_be_the_env_eval_seed():
 
     with pytest.raises(ValueError, match="reserved for the closed-loop env"):
         SyntheticConfig(seed=EVAL_SEED)
+
+
+def test_moved_names_keep_working_from_their_old_modules():
+    """The summary moved to analysis/ and the schema to data/schema.py; the old imports still resolve."""
+    import lerobot_salt.analysis.dataset_summary as summary
+    import lerobot_salt.data.schema as schema
+    import lerobot_salt.data.synthetic as synthetic
+    import lerobot_salt.data.synthetic_motion as motion
+
+    for name in ("LOW_Z", "format_summary", "motion_features", "plot_summary", "summarize", "write_summary"):
+        assert getattr(synthetic, name) is getattr(summary, name), name
+    for name in ("ACTION_KEY", "FPS", "IMAGE_KEY", "STATE_KEY", "STATE_NAMES"):
+        assert getattr(motion, name) is getattr(schema, name) is getattr(synthetic, name), name
+    assert synthetic.ROBOT_TYPE == schema.ROBOT_TYPE == "widowx" and schema.FPS == 5
