@@ -7,8 +7,10 @@ from lerobot_salt.tokenizers.alignment import SaltConfig  # noqa: F401  (registe
 from lerobot_salt.tokenizers.base import (
     ActionTokenizer,
     Decoded,
+    StopRule,
     TokenIds,
     TokenizerConfig,
+    TrainingObjective,
     get_tokenizer_class,
     register_tokenizer,
 )
@@ -25,8 +27,10 @@ __all__ = [
     "Decoded",
     "FastConfig",
     "FastTokenizer",
+    "StopRule",
     "TokenIds",
     "TokenizerConfig",
+    "TrainingObjective",
     "VQVAEConfig",
     "VQVAETokenizer",
     "compute_action_stats",

@@ -75,9 +75,8 @@ from lerobot_salt.lm.soft_prefix import (
     sinusoidal_positions,
     target_token_nll,
 )
-from lerobot_salt.tokenizers.base import TokenizerConfig, register_tokenizer
+from lerobot_salt.tokenizers.base import ActionTokenizer, TokenizerConfig, TrainingObjective
 from lerobot_salt.tokenizers.chunking import Episode, EpisodeBatch
-from lerobot_salt.tokenizers.training import TrainingObjective, register_objective
 from lerobot_salt.tokenizers.vqvae import VQVAEConfig, VQVAETokenizer
 
 logger = logging.getLogger(__name__)
@@ -151,10 +150,16 @@ class SaltConfig(VQVAEConfig):
         """The same tokenizer as a plain ``VQVAEConfig`` (what is saved after training)."""
         return VQVAEConfig(**{f.name: getattr(self, f.name) for f in fields(VQVAEConfig)})
 
+    def artifact_config(self) -> VQVAEConfig:
+        """A SALT tokenizer saves as the plain ``vqvae`` it is (the base class's save-time hook)."""
+        return self.vqvae_config()
 
-# A SALT config builds a VQ-VAE tokenizer: the training CLI constructs the tokenizer by config type, and the
-# objective below swaps its config for the plain VQVAEConfig, so the artifact is a "vqvae".
-register_tokenizer("salt")(VQVAETokenizer)
+    def make_objective(self, tokenizer: ActionTokenizer, episodes: list[Episode]) -> SaltObjective:
+        """Reconstruction + VQ + ``lambda * L_align`` through the frozen LM (:func:`salt_objective`)."""
+        return salt_objective(self, tokenizer, episodes)
+
+
+# A SALT config builds the VQ-VAE's tokenizer class (inherited from VQVAEConfig, whose class declares it).
 
 
 class FrozenLM:
@@ -331,16 +336,14 @@ def count_instruction_issues(episodes: list[Episode], targets: TargetTokenizer) 
     return tokens.n_empty, tokens.n_truncated
 
 
-@register_objective("salt")
-def salt_objective(config: TokenizerConfig, tokenizer, episodes: list[Episode]) -> SaltObjective:
-    """The training CLI's factory for ``--tokenizer.type=salt``: loads the frozen LM and builds the objective.
+def salt_objective(config: SaltConfig, tokenizer: ActionTokenizer, episodes: list[Episode]) -> SaltObjective:
+    """The objective of ``--tokenizer.type=salt``: loads the frozen LM and builds :class:`SaltObjective`.
 
-    The tokenizer's config is replaced by the equivalent ``VQVAEConfig`` (weights untouched), so what the
-    CLI saves afterwards is a plain ``vqvae`` artifact.
+    The tokenizer keeps its ``SaltConfig``; it saves as a plain ``vqvae`` artifact through
+    :meth:`SaltConfig.artifact_config` (read by ``config_dict`` at save time).
     """
     if not isinstance(config, SaltConfig):
         raise TypeError(f"the salt objective needs a SaltConfig, got {type(config).__name__}")
-    tokenizer.config = config.vqvae_config()
     # The dtype is chosen for the device training will run on; the LM is loaded on the CPU and follows the
     # batch's device on first use (the training loop moves only registered modules).
     train_device = "cuda" if torch.cuda.is_available() else "cpu"

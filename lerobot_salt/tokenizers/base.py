@@ -23,12 +23,30 @@ with the same error type naming the file. An argument that looks like a path (ab
 ``~``, several ``/``, or a parent directory that exists) is never sent to the Hub: a missing one is
 ``no such directory``.
 
+**Capabilities.** What a consumer (training, a policy's action vocabulary, a processor step) may need to
+know about a family is declared here, never found by testing a family's class or name:
+
+- trained or fitted: ``config.make_objective(tokenizer, episodes)`` returns the :class:`TrainingObjective`
+  of a trained family (VQ-VAE, SALT) and None for a fitted one, whose :meth:`ActionTokenizer.fit` learns
+  from normalized chunks in one pass (Bin, FAST);
+- the ids allowed at each position: :attr:`ActionTokenizer.codebook_per_position` (position ``j``'s ids index
+  its own codebook, as residual-VQ groups do) and :attr:`ActionTokenizer.stop_rule` (None for a fixed
+  number of ids per chunk; else the budget each id spends, FAST's coefficients);
+- the fallback for an invalid decode: :meth:`ActionTokenizer.decode` takes the previously executed action
+  for every family (``prev_action``), and :meth:`ActionTokenizer.fallback_chunk` says what an invalid row
+  holds instead of its best-effort reconstruction (None: keep that).
+
+**One registry.** A family registers its config with ``@TokenizerConfig.register_subclass(name)`` (draccus'
+choice registry, which the CLI parses) and its tokenizer class names that config as ``config_class``, which
+links the two; :meth:`ActionTokenizer.from_config` is the one constructor from (config JSON, state).
+
 Axis letters: B batch, T chunk steps (8), D action dims (7), L token positions per chunk.
 """
 
 from __future__ import annotations
 
 import abc
+import builtins
 import hashlib
 import json
 import math
@@ -36,7 +54,7 @@ import os
 import tempfile
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, ClassVar, NamedTuple
+from typing import TYPE_CHECKING, Any, ClassVar, NamedTuple
 
 import draccus
 import numpy as np
@@ -48,15 +66,21 @@ from torch import nn
 from lerobot_salt.atomic import atomic_directory
 from lerobot_salt.tokenizers.normalization import (
     ActionStats,
+    canonicalize,
     check_stats,
     normalize_actions,
     unnormalize_actions,
 )
 
+if TYPE_CHECKING:
+    from lerobot_salt.tokenizers.chunking import Episode, EpisodeBatch
+
 CONFIG_NAME = "tokenizer_config.json"
 WEIGHTS_NAME = "model.safetensors"
 # Config entry that maps each weights/stats file to its sha256 (hex), written by save_pretrained.
 HASH_KEY = "sha256"
+# Normalized values may exceed [-1, 1] by float rounding; anything further out was not normalized.
+NORMALIZED_TOLERANCE = 1e-5
 
 
 class ArtifactCorruptedError(ValueError):
@@ -138,6 +162,9 @@ def resolve_artifact_dir(
         ) from e
 
 
+# The keyword arguments of resolve_artifact_dir that from_pretrained passes on (the rest override config fields).
+HUB_OPTIONS = ("cache_dir", "force_download", "local_files_only", "token")
+
 # Every file save_pretrained writes: what a later save may replace in that directory.
 ARTIFACT_FILES = (CONFIG_NAME, WEIGHTS_NAME, "README.md")
 
@@ -165,9 +192,28 @@ class Decoded(NamedTuple):
     valid: torch.Tensor  # (B,) bool, False where the ids did not form a decodable chunk
 
 
+class StopRule(NamedTuple):
+    """How a variable-length chunk ends: each id spends part of a fixed budget; a chunk spends exactly all.
+
+    An id ``v`` may follow a prefix while the prefix's spend plus ``costs[v]`` stays within ``budget``; the
+    chunk is complete when the spend reaches ``budget`` (FAST: the T * D DCT coefficients its ids spell).
+    """
+
+    costs: torch.Tensor  # (V,) int64 >= 1: budget units id v spends
+    budget: int  # units per chunk; also an upper bound on the ids per chunk (every cost is >= 1)
+
+
 @dataclass
 class TokenizerConfig(draccus.ChoiceRegistry):
-    """Fields every tokenizer family shares; families subclass and register with a ``type`` name."""
+    """Fields every tokenizer family shares; families subclass and register with a ``type`` name.
+
+    The tokenizer class a config builds is :attr:`tokenizer_class` (set by the class that declares this
+    config as its ``config_class``); a trained family also overrides :meth:`make_objective`.
+    """
+
+    # The ActionTokenizer subclass this config builds; linked by that subclass's `config_class`. (builtins:
+    # inside this class `type` is the property below, and draccus evaluates these annotations.)
+    tokenizer_class: ClassVar[builtins.type[ActionTokenizer]]
 
     # Chunk length T in steps (the paper: 8 steps at 5 Hz).
     chunk_size: int = 8
@@ -190,30 +236,51 @@ class TokenizerConfig(draccus.ChoiceRegistry):
         """Registered family name (``bin``, ``fast``, ``vqvae``, ``salt``)."""
         return self.get_choice_name(self.__class__)
 
+    def build(self, stats: ActionStats | None = None) -> ActionTokenizer:
+        """A new (unfitted / untrained) tokenizer of this config, with ``stats`` (None: identity)."""
+        return self.tokenizer_class(self, stats)
 
-# type name -> tokenizer class; filled by :func:`register_tokenizer`.
-TOKENIZER_CLASSES: dict[str, type[ActionTokenizer]] = {}
+    def make_objective(self, tokenizer: ActionTokenizer, episodes: list[Episode]) -> TrainingObjective | None:
+        """What a trained family minimises over ``episodes`` (holding ``tokenizer``); None: a fitted family."""
+        return None
+
+    @classmethod
+    def is_trained(cls) -> bool:
+        """Whether the family is trained by an objective (it overrides :meth:`make_objective`), else fitted."""
+        return cls.make_objective is not TokenizerConfig.make_objective
+
+    def artifact_config(self) -> TokenizerConfig:
+        """The config a saved artifact records (SALT: its plain VQ-VAE config; every other family: itself)."""
+        return self
+
+
+def get_tokenizer_class(name: str) -> type[ActionTokenizer]:
+    """The tokenizer class of config ``type`` ``name``, with the valid list and a did-you-mean on a miss."""
+    known = TokenizerConfig.get_known_choices()
+    if name not in known:
+        import difflib
+
+        close = difflib.get_close_matches(name, known, n=1)
+        hint = f" Did you mean {close[0]!r}?" if close else ""
+        raise ValueError(f"Unknown tokenizer type {name!r}; valid: {sorted(known)}.{hint}")
+    return known[name].tokenizer_class
 
 
 def register_tokenizer(name: str):
-    """Class decorator: make ``ActionTokenizer`` subclass loadable by its config ``type``."""
+    """Deprecated (kept for one release): a class decorator linking config ``type`` ``name`` to ``cls``.
+
+    A family now links itself by declaring ``config_class`` on its tokenizer class.
+    """
 
     def wrap(cls: type[ActionTokenizer]) -> type[ActionTokenizer]:
-        TOKENIZER_CLASSES[name] = cls
+        TokenizerConfig.get_choice_class(name).tokenizer_class = cls
         return cls
 
     return wrap
 
 
-def get_tokenizer_class(name: str) -> type[ActionTokenizer]:
-    """Look up a tokenizer family by name, with the valid list and a did-you-mean on a miss."""
-    if name not in TOKENIZER_CLASSES:
-        import difflib
-
-        close = difflib.get_close_matches(name, TOKENIZER_CLASSES, n=1)
-        hint = f" Did you mean {close[0]!r}?" if close else ""
-        raise ValueError(f"Unknown tokenizer type {name!r}; valid: {sorted(TOKENIZER_CLASSES)}.{hint}")
-    return TOKENIZER_CLASSES[name]
+def _known_types() -> list[str]:
+    return list(TokenizerConfig.get_known_choices())
 
 
 def split_config(raw: Any, where: str) -> tuple[type[ActionTokenizer], dict[str, Any]]:
@@ -224,18 +291,18 @@ def split_config(raw: Any, where: str) -> tuple[type[ActionTokenizer], dict[str,
     """
     if not isinstance(raw, dict):
         raise ValueError(
-            f"{where}: expected a JSON object with a 'type' entry ({', '.join(sorted(TOKENIZER_CLASSES))}) and "
+            f"{where}: expected a JSON object with a 'type' entry ({', '.join(sorted(_known_types()))}) and "
             f"the config fields, got a JSON {type(raw).__name__}"
         )
     raw = dict(raw)
     if "type" not in raw:
         raise ValueError(
-            f"{where}: no 'type' entry; add one of {sorted(TOKENIZER_CLASSES)} (got keys {sorted(raw)})"
+            f"{where}: no 'type' entry; add one of {sorted(_known_types())} (got keys {sorted(raw)})"
         )
     type_name = raw.pop("type")
     if not isinstance(type_name, str):
         raise ValueError(
-            f"{where}: 'type' must be a string, one of {sorted(TOKENIZER_CLASSES)}; got {type_name!r}"
+            f"{where}: 'type' must be a string, one of {sorted(_known_types())}; got {type_name!r}"
         )
     return get_tokenizer_class(type_name), raw
 
@@ -266,10 +333,113 @@ def _check_hashes(directory: Path, hashes: Any) -> None:
             )
 
 
+def check_normalized_chunks(
+    chunks: torch.Tensor | np.ndarray, tokenizer: ActionTokenizer, name: str = "chunks"
+) -> torch.Tensor:
+    """Validate chunks given to ``fit``: finite, shaped (N, T, D), within [-1, 1], binary gripper dims.
+
+    Args:
+        chunks: normalized chunks, shape (N, T, D) (numpy or torch).
+        tokenizer: the tokenizer whose config gives T, D and the gripper dims.
+        name: what to call the array in error messages.
+
+    Returns:
+        The chunks as a float64 CPU tensor (N, T, D).
+
+    Raises:
+        ValueError: naming the chunk, step and dim of the first bad value, and what to do about it.
+    """
+    x = torch.as_tensor(np.asarray(chunks) if not isinstance(chunks, torch.Tensor) else chunks)
+    x = x.detach().to("cpu", torch.float64)
+    tokenizer.check_chunks(x)
+    if x.shape[0] == 0:
+        raise ValueError(f"{name} is empty: fit needs at least one (T, D) chunk")
+    out = x.abs() > 1.0 + NORMALIZED_TOLERANCE
+    if out.any():
+        n, t, d = (int(i) for i in out.nonzero()[0])
+        raise ValueError(
+            f"{name}[{n}] step {t} dim {d} = {x[n, t, d].item():.4g} is outside [-1, 1]: fit expects "
+            "normalized chunks; call tokenizer.normalize(raw) (with fitted stats) first"
+        )
+    for g in tokenizer.config.gripper_dims:
+        bad = x[..., g].abs() != 1.0
+        if bad.any():
+            n, t = (int(i) for i in bad.nonzero()[0])
+            raise ValueError(
+                f"{name}[{n}] step {t} gripper dim {g} = {x[n, t, g].item():.4g} is not -1 or +1: "
+                "gripper dims must be binary after normalization (tokenizer.normalize thresholds them)"
+            )
+    return x
+
+
+def compact_ids(
+    ids: torch.Tensor, mask: torch.Tensor | None, length: int, fill: int
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Gather each row's real ids, in order, into exactly ``length`` slots.
+
+    Args:
+        ids: (B, L) integer ids.
+        mask: (B, L) bool, True where a position is real; None means all are real.
+        length: slots per row in the output.
+        fill: value for slots beyond a row's real ids.
+
+    Returns:
+        ``(compact (B, length) int64, n_real (B,) int64)``; rows with more than ``length`` real ids are cut.
+    """
+    ids = torch.as_tensor(ids).long()
+    if ids.ndim != 2:
+        raise ValueError(f"expected integer ids of shape (B, L), got {ids.dtype} {tuple(ids.shape)}")
+    if mask is None:
+        mask = torch.ones_like(ids, dtype=torch.bool)
+    mask = torch.as_tensor(mask, dtype=torch.bool, device=ids.device)
+    if mask.shape != ids.shape:
+        raise ValueError(f"mask shape {tuple(mask.shape)} does not match ids shape {tuple(ids.shape)}")
+    b, seq = ids.shape
+    n_real = mask.sum(dim=1)  # (B,)
+    order = torch.argsort((~mask).to(torch.int8), dim=1, stable=True)  # real positions first, in order
+    gathered = ids.gather(1, order)  # (B, L)
+    out = torch.full((b, length), fill, dtype=torch.long, device=ids.device)
+    k = min(length, seq)
+    out[:, :k] = gathered[:, :k]
+    slot = torch.arange(length, device=ids.device).expand(b, length)
+    out = torch.where(slot < n_real[:, None], out, torch.full_like(out, fill))
+    return out, n_real
+
+
+class TrainingObjective(nn.Module, abc.ABC):
+    """What a trained tokenizer family optimises; holds the tokenizer as ``.tokenizer``.
+
+    ``forward`` calls :meth:`loss`, so a ``DistributedDataParallel`` wrapper synchronises gradients. Only its
+    trainable parameters and its buffers are checkpointed (a frozen LM inside SALT's objective is not).
+    """
+
+    tokenizer: ActionTokenizer
+
+    def forward(self, batch: EpisodeBatch) -> tuple[torch.Tensor, dict[str, float]]:
+        """Same as :meth:`loss` (the entry point DDP wraps)."""
+        return self.loss(batch)
+
+    @abc.abstractmethod
+    def loss(self, batch: EpisodeBatch) -> tuple[torch.Tensor, dict[str, float]]:
+        """Scalar loss to minimise and float metrics to log."""
+
+
 class ActionTokenizer(nn.Module, abc.ABC):
-    """Base class: normalization, the encode/decode contract, rate figures and Hub I/O."""
+    """Base class: normalization, the encode/decode contract, the capabilities, rate figures and Hub I/O.
+
+    A family implements :meth:`_encode` / :meth:`_decode` on inputs this class has already checked and
+    canonicalized; :meth:`encode` and :meth:`decode` are the public entry points.
+    """
 
     config_class: ClassVar[type[TokenizerConfig]]
+    # Capability: position j's ids index position j's own codebook (residual-VQ groups), so the same id at
+    # two positions means unrelated things; False: an id means the same at every position (Bin, FAST).
+    codebook_per_position: ClassVar[bool] = False
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        if "config_class" in cls.__dict__:  # the family's class: its config builds it
+            cls.config_class.tokenizer_class = cls
 
     def __init__(self, config: TokenizerConfig, stats: ActionStats | None = None):
         super().__init__()
@@ -327,16 +497,63 @@ class ActionTokenizer(nn.Module, abc.ABC):
         """The paper's rate: ``K * log2(V) / T``."""
         return self.tokens_per_chunk * math.log2(self.vocab_size) / self.config.chunk_size
 
-    @abc.abstractmethod
+    @property
+    def stop_rule(self) -> StopRule | None:
+        """Capability: how a variable-length chunk ends; None when every chunk has ``max_tokens_per_chunk`` ids."""
+        return None
+
+    def fit(self, chunks: torch.Tensor | np.ndarray) -> ActionTokenizer:
+        """Fit on normalized chunks (N, T, D) in one pass and return ``self`` (fitted families only)."""
+        raise TypeError(
+            f"a {self.config.type!r} tokenizer is trained, not fitted: train it with its config's objective "
+            "(lerobot-salt-train-tokenizer)"
+        )
+
     def encode(self, actions: torch.Tensor) -> TokenIds:
-        """Normalized chunks (B, T, D) -> ids (B, L) with mask."""
+        """Normalized chunks (B, T, D) -> ids (B, L) with mask; inputs are canonicalized (clip, gripper sign)."""
+        self.check_chunks(actions)
+        return self._encode(canonicalize(actions, tuple(self.config.gripper_dims)))
+
+    def decode(
+        self, ids: torch.Tensor, mask: torch.Tensor | None = None, prev_action: torch.Tensor | None = None
+    ) -> Decoded:
+        """Ids (B, L) [with mask] -> normalized chunks (B, T, D) (canonical) and a validity flag per chunk.
+
+        Args:
+            ids: (B, L) integer ids (:meth:`as_id_tensor`'s rule); positions where ``mask`` is False are
+                ignored (pass the mask: pad id 0 is a real id).
+            mask: (B, L) bool, or None when every position is real.
+            prev_action: (B, D) the normalized action executed last; an invalid row holds
+                ``fallback_chunk(prev_action)`` where the family defines one (FAST's ``on_invalid="hold"``);
+                ignored otherwise.
+        """
+        ids = self.as_id_tensor(ids)
+        if ids.ndim != 2:
+            raise ValueError(f"expected integer ids of shape (B, L), got {ids.dtype} {tuple(ids.shape)}")
+        if mask is not None and tuple(mask.shape) != tuple(ids.shape):
+            raise ValueError(f"mask shape {tuple(mask.shape)} does not match ids shape {tuple(ids.shape)}")
+        fallback = self.fallback_chunk(prev_action)
+        if fallback is not None and fallback.shape[0] != ids.shape[0]:
+            raise ValueError(f"prev_action has {fallback.shape[0]} rows for {ids.shape[0]} token sequences")
+        actions, valid = self._decode(ids, mask)
+        actions = canonicalize(actions, tuple(self.config.gripper_dims)).float()
+        if fallback is not None and not bool(valid.all()):
+            actions = torch.where(
+                valid[:, None, None].to(actions.device), actions, fallback.to(actions.device)
+            )
+        return Decoded(actions=actions.to(ids.device), valid=valid.to(ids.device))
+
+    def fallback_chunk(self, prev_action: torch.Tensor | None) -> torch.Tensor | None:
+        """Capability: the chunk (B, T, D) an invalid row holds; None keeps the best-effort reconstruction."""
+        return None
 
     @abc.abstractmethod
-    def decode(self, ids: torch.Tensor, mask: torch.Tensor | None = None) -> Decoded:
-        """Ids (B, L) [with mask] -> normalized chunks (B, T, D) and a validity flag per chunk.
+    def _encode(self, actions: torch.Tensor) -> TokenIds:
+        """Canonical, checked normalized chunks (B, T, D) -> ids (B, L) with mask."""
 
-        Every implementation first passes ``ids`` through :meth:`as_id_tensor` (integer dtype or TypeError).
-        """
+    @abc.abstractmethod
+    def _decode(self, ids: torch.Tensor, mask: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
+        """Integer ids (B, L) [mask (B, L)] -> (raw chunks (B, T, D) before canonicalization, valid (B,))."""
 
     def check_chunks(self, actions: torch.Tensor) -> None:
         """Raise a specific error when ``actions`` is not a finite (B, T, D) batch for this tokenizer."""
@@ -385,8 +602,44 @@ class ActionTokenizer(nn.Module, abc.ABC):
 
     # ----------------------------------------------------------------- Hub I/O
     def config_dict(self) -> dict[str, Any]:
-        """JSON form of the config, with ``type`` first."""
-        return {"type": self.config.type, **asdict(self.config)}
+        """JSON form of the config an artifact records (:meth:`TokenizerConfig.artifact_config`), ``type`` first.
+
+        This is the one place where a SALT tokenizer's config becomes the plain ``vqvae`` one it saves as.
+        """
+        config = self.config.artifact_config()
+        return {"type": config.type, **asdict(config)}
+
+    @classmethod
+    def from_config(
+        cls, raw: Any, state: dict[str, torch.Tensor] | None = None, where: str = "tokenizer_config"
+    ) -> ActionTokenizer:
+        """The one constructor: a tokenizer from its config JSON (``type`` + fields) and, if given, its state.
+
+        Args:
+            raw: the config JSON (as :meth:`config_dict` writes it).
+            state: the tokenizer's ``state_dict`` (loaded strictly); None leaves it unfitted.
+            where: the file or field the config / state came from, named in error messages.
+
+        Raises:
+            ValueError: a config that is not a JSON object with a registered ``type``.
+            ArtifactCorruptedError: state with NaN/inf values, other keys or shapes, or invalid statistics.
+        """
+        tok_cls, fields = split_config(raw, where)
+        if cls is not ActionTokenizer and not issubclass(tok_cls, cls):
+            raise TypeError(f"{where} holds a {raw['type']!r} tokenizer, not a {cls.__name__}")
+        tok = tok_cls(draccus.decode(tok_cls.config_class, fields))
+        if state is None:
+            return tok
+        for key, value in state.items():
+            if value.is_floating_point() and not bool(torch.isfinite(value).all()):
+                raise ArtifactCorruptedError(
+                    f"artifact corrupted: {where}: tensor {key!r} holds NaN/inf values"
+                )
+        try:
+            tok.load_state_dict(state, strict=True)
+        except (ValueError, RuntimeError) as e:
+            raise ArtifactCorruptedError(f"artifact corrupted: {where}: {e}") from e
+        return tok.eval()
 
     def model_card(
         self,
@@ -427,21 +680,14 @@ class ActionTokenizer(nn.Module, abc.ABC):
 
     @classmethod
     def from_pretrained(
-        cls,
-        pretrained: str | os.PathLike,
-        revision: str | None = None,
-        *,
-        cache_dir: str | os.PathLike | None = None,
-        force_download: bool = False,
-        local_files_only: bool = False,
-        token: str | bool | None = None,
-        **config_overrides: Any,
+        cls, pretrained: str | os.PathLike, revision: str | None = None, **kwargs: Any
     ) -> ActionTokenizer:
         """Load any saved tokenizer from a local directory or a Hub repo id (``user/repo``).
 
         Called on the base class it dispatches on the saved ``type``; on a subclass it also checks it. The Hub
-        arguments are those of ``huggingface_hub.snapshot_download`` (``revision``: branch, tag or commit sha)
-        and are ignored for a local directory; other keyword arguments override saved config fields.
+        arguments (:data:`HUB_OPTIONS`: ``cache_dir``, ``force_download``, ``local_files_only``, ``token``, as
+        :func:`resolve_artifact_dir` takes them; ``revision``: branch, tag or commit sha) are ignored for a
+        local directory; other keyword arguments override saved config fields.
 
         Raises:
             FileNotFoundError: no such directory / Hub repo, or no config or weights in it.
@@ -449,14 +695,9 @@ class ActionTokenizer(nn.Module, abc.ABC):
             ArtifactCorruptedError: a sha256 mismatch, weights that do not parse or hold NaN/inf, invalid
                 statistics (see the module docstring).
         """
-        path = resolve_artifact_dir(
-            pretrained,
-            revision,
-            cache_dir=cache_dir,
-            force_download=force_download,
-            local_files_only=local_files_only,
-            token=token,
-        )
+        hub = {k: kwargs.pop(k) for k in HUB_OPTIONS if k in kwargs}
+        config_overrides = kwargs
+        path = resolve_artifact_dir(pretrained, revision, **hub)
         cfg_file, weights = path / CONFIG_NAME, path / WEIGHTS_NAME
         if not cfg_file.is_file():
             raise FileNotFoundError(f"{pretrained}: no {CONFIG_NAME}; is this a lerobot-salt tokenizer?")
@@ -467,28 +708,17 @@ class ActionTokenizer(nn.Module, abc.ABC):
         hashes = raw.pop(HASH_KEY, None) if isinstance(raw, dict) else None
         if isinstance(raw, dict):
             raw.update(config_overrides)
-        tok_cls, fields = split_config(raw, str(cfg_file))
+        tok_cls, _ = split_config(raw, str(cfg_file))
         if cls is not ActionTokenizer and not issubclass(tok_cls, cls):
             raise TypeError(f"{pretrained} holds a {raw['type']!r} tokenizer, not a {cls.__name__}")
         if not weights.is_file():
             raise FileNotFoundError(f"{pretrained}: no {WEIGHTS_NAME} beside {CONFIG_NAME}")
         _check_hashes(path, hashes)
-        config = draccus.decode(tok_cls.config_class, fields)
         try:
             state = load_file(str(weights))
         except Exception as e:  # safetensors' SafetensorError is not an OSError / ValueError
             raise ArtifactCorruptedError(f"artifact corrupted: {weights} does not parse ({e})") from e
-        for key, value in state.items():
-            if value.is_floating_point() and not bool(torch.isfinite(value).all()):
-                raise ArtifactCorruptedError(
-                    f"artifact corrupted: {weights}: tensor {key!r} holds NaN/inf values"
-                )
-        tok = tok_cls(config)
-        try:
-            tok.load_state_dict(state, strict=True)
-        except (ValueError, RuntimeError) as e:
-            raise ArtifactCorruptedError(f"artifact corrupted: {weights}: {e}") from e
-        return tok.eval()
+        return cls.from_config(raw, state, where=str(weights))
 
     def _load_from_state_dict(
         self, state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys, error_msgs

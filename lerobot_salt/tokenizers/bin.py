@@ -22,89 +22,14 @@ import numpy as np
 import torch
 
 from lerobot_salt.tokenizers.base import (
+    NORMALIZED_TOLERANCE,  # noqa: F401  (moved to base; kept here for one release)
     ActionTokenizer,
-    Decoded,
     TokenIds,
     TokenizerConfig,
-    register_tokenizer,
+    check_normalized_chunks,  # (moved to base; kept here for one release)
+    compact_ids,  # (moved to base; kept here for one release)
 )
-from lerobot_salt.tokenizers.normalization import ActionStats, canonicalize
-
-# Normalized values may exceed [-1, 1] by float rounding; anything further out was not normalized.
-NORMALIZED_TOLERANCE = 1e-5
-
-
-def check_normalized_chunks(
-    chunks: torch.Tensor | np.ndarray, tokenizer: ActionTokenizer, name: str = "chunks"
-) -> torch.Tensor:
-    """Validate chunks given to ``fit``: finite, shaped (N, T, D), within [-1, 1], binary gripper dims.
-
-    Args:
-        chunks: normalized chunks, shape (N, T, D) (numpy or torch).
-        tokenizer: the tokenizer whose config gives T, D and the gripper dims.
-        name: what to call the array in error messages.
-
-    Returns:
-        The chunks as a float64 CPU tensor (N, T, D).
-
-    Raises:
-        ValueError: naming the chunk, step and dim of the first bad value, and what to do about it.
-    """
-    x = torch.as_tensor(np.asarray(chunks) if not isinstance(chunks, torch.Tensor) else chunks)
-    x = x.detach().to("cpu", torch.float64)
-    tokenizer.check_chunks(x)
-    if x.shape[0] == 0:
-        raise ValueError(f"{name} is empty: fit needs at least one (T, D) chunk")
-    out = x.abs() > 1.0 + NORMALIZED_TOLERANCE
-    if out.any():
-        n, t, d = (int(i) for i in out.nonzero()[0])
-        raise ValueError(
-            f"{name}[{n}] step {t} dim {d} = {x[n, t, d].item():.4g} is outside [-1, 1]: fit expects "
-            "normalized chunks; call tokenizer.normalize(raw) (with fitted stats) first"
-        )
-    for g in tokenizer.config.gripper_dims:
-        bad = x[..., g].abs() != 1.0
-        if bad.any():
-            n, t = (int(i) for i in bad.nonzero()[0])
-            raise ValueError(
-                f"{name}[{n}] step {t} gripper dim {g} = {x[n, t, g].item():.4g} is not -1 or +1: "
-                "gripper dims must be binary after normalization (tokenizer.normalize thresholds them)"
-            )
-    return x
-
-
-def compact_ids(
-    ids: torch.Tensor, mask: torch.Tensor | None, length: int, fill: int
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """Gather each row's real ids, in order, into exactly ``length`` slots.
-
-    Args:
-        ids: (B, L) integer ids.
-        mask: (B, L) bool, True where a position is real; None means all are real.
-        length: slots per row in the output.
-        fill: value for slots beyond a row's real ids.
-
-    Returns:
-        ``(compact (B, length) int64, n_real (B,) int64)``; rows with more than ``length`` real ids are cut.
-    """
-    ids = torch.as_tensor(ids).long()
-    if ids.ndim != 2:
-        raise ValueError(f"expected token ids of shape (B, L), got {tuple(ids.shape)}")
-    if mask is None:
-        mask = torch.ones_like(ids, dtype=torch.bool)
-    mask = torch.as_tensor(mask, dtype=torch.bool, device=ids.device)
-    if mask.shape != ids.shape:
-        raise ValueError(f"mask shape {tuple(mask.shape)} does not match ids shape {tuple(ids.shape)}")
-    b, seq = ids.shape
-    n_real = mask.sum(dim=1)  # (B,)
-    order = torch.argsort((~mask).to(torch.int8), dim=1, stable=True)  # real positions first, in order
-    gathered = ids.gather(1, order)  # (B, L)
-    out = torch.full((b, length), fill, dtype=torch.long, device=ids.device)
-    k = min(length, seq)
-    out[:, :k] = gathered[:, :k]
-    slot = torch.arange(length, device=ids.device).expand(b, length)
-    out = torch.where(slot < n_real[:, None], out, torch.full_like(out, fill))
-    return out, n_real
+from lerobot_salt.tokenizers.normalization import ActionStats
 
 
 @TokenizerConfig.register_subclass("bin")
@@ -125,7 +50,6 @@ class BinConfig(TokenizerConfig):
             raise ValueError(f"n_bins must be >= 2, got {self.n_bins}")
 
 
-@register_tokenizer("bin")
 class BinTokenizer(ActionTokenizer):
     """T * D tokens per chunk, one uniform bin index per scalar; nothing to learn but the stats."""
 
@@ -161,27 +85,24 @@ class BinTokenizer(ActionTokenizer):
         check_normalized_chunks(chunks, self)
         return self
 
-    def encode(self, actions: torch.Tensor) -> TokenIds:
+    def _encode(self, actions: torch.Tensor) -> TokenIds:
         """Normalized chunks (B, T, D) -> ids (B, T * D), time-major; the mask is all True."""
-        self.check_chunks(actions)
         k = self.config.n_bins
-        x = canonicalize(actions.double(), tuple(self.config.gripper_dims))  # (B, T, D)
+        x = actions.double()  # (B, T, D)
         ids = torch.floor((x + 1.0) * (k / 2.0)).clamp_(0, k - 1).long()  # (B, T, D)
         ids = ids.reshape(actions.shape[0], self.config.chunk_size * self.config.action_dim)  # (B, T * D)
         return TokenIds(ids=ids, mask=torch.ones_like(ids, dtype=torch.bool))
 
-    def decode(self, ids: torch.Tensor, mask: torch.Tensor | None = None) -> Decoded:
-        """Ids (B, L) -> bin centers (B, T, D), gripper snapped to -1 / +1.
+    def _decode(self, ids: torch.Tensor, mask: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
+        """Ids (B, L) -> bin centers (B, T, D) (the base class snaps the gripper to -1 / +1).
 
         A row is valid when it has exactly T * D real ids (per ``mask``), all in [0, n_bins). Otherwise
         ``valid`` is False and the row holds a best-effort chunk: out-of-range ids clamped, missing
         positions filled with the bin just above zero, extra ids dropped.
         """
         t, d, k = self.config.chunk_size, self.config.action_dim, self.config.n_bins
-        compact, n_real = compact_ids(self.as_id_tensor(ids), mask, t * d, fill=k // 2)  # (B, T * D)
+        compact, n_real = compact_ids(ids, mask, t * d, fill=k // 2)  # (B, T * D)
         in_range = ((compact >= 0) & (compact < k)).all(dim=1)  # (B,)
         valid = (n_real == t * d) & in_range
         centers = self.bin_centers.to(compact.device)
-        x = centers[compact.clamp(0, k - 1)].reshape(-1, t, d)  # (B, T, D)
-        x = canonicalize(x, tuple(self.config.gripper_dims)).float()
-        return Decoded(actions=x, valid=valid)
+        return centers[compact.clamp(0, k - 1)].reshape(-1, t, d), valid  # (B, T, D) float64, (B,)

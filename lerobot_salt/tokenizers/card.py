@@ -96,7 +96,7 @@ def tokenizer_card(
     c = tokenizer.config
     metrics = metrics or {}
     train_config = train_config or {}
-    saved_type = c.type
+    saved_type = tokenizer.config_dict()["type"]  # SALT saves as vqvae
     family = str(
         metrics.get("tokenizer_type") or (train_config.get("tokenizer") or {}).get("type") or saved_type
     )
@@ -106,7 +106,7 @@ def tokenizer_card(
         if dataset and not dataset.startswith("local/") and not looks_like_local_path(dataset)
         else None
     )
-    lm = ((train_config.get("tokenizer") or {}).get("align") or {}).get("lm") if family == "salt" else None
+    lm = ((train_config.get("tokenizer") or {}).get("align") or {}).get("lm")  # the aligned LM, if any
     base_model = lm if lm and not looks_like_local_path(str(lm)) and "/" in str(lm) else None
     heldout = metrics.get("heldout") or {}
     groups = sorted((k for k in heldout if k.startswith("usage/g")), key=lambda k: int(k.split("/g")[1]))

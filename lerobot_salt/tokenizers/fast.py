@@ -24,9 +24,10 @@ Departures from the reference code, and why:
 - Coefficients outside the fitted range (possible only for data unlike the fitting set) are clipped into it at
   encode time, with a warning, so that every normalized chunk is encodable.
 
-For a constrained decoder, :attr:`FastTokenizer.token_symbol_counts` gives the number of coefficients each
-id spells; a prefix is extendable by id ``v`` while ``count_symbols(prefix) + counts[v] <= T * D``, and it is
-finished when :meth:`FastTokenizer.is_complete` holds. Any complete sequence has at most T * D ids.
+For a constrained decoder, :attr:`FastTokenizer.stop_rule` (the base class's capability) spends
+:attr:`FastTokenizer.token_symbol_counts`, the number of coefficients each id spells, from a budget of T * D:
+a prefix is extendable by id ``v`` while ``count_symbols(prefix) + counts[v] <= T * D``, and it is finished
+when :meth:`FastTokenizer.is_complete` holds. Any complete sequence has at most T * D ids.
 
 Axis letters: B batch, N fitting chunks, T chunk steps (8), D action dims (7), L token positions.
 """
@@ -46,12 +47,11 @@ from tokenizers import Tokenizer, decoders, models, trainers
 
 from lerobot_salt.tokenizers.base import (
     ActionTokenizer,
-    Decoded,
+    StopRule,
     TokenIds,
     TokenizerConfig,
-    register_tokenizer,
+    check_normalized_chunks,
 )
-from lerobot_salt.tokenizers.bin import check_normalized_chunks
 from lerobot_salt.tokenizers.normalization import ActionStats, canonicalize
 
 logger = logging.getLogger(__name__)
@@ -164,7 +164,6 @@ class FastConfig(TokenizerConfig):
             raise ValueError(f"on_invalid must be 'flag', 'raise' or 'hold', got {self.on_invalid!r}")
 
 
-@register_tokenizer("fast")
 class FastTokenizer(ActionTokenizer):
     """DCT + BPE with a variable number of ids per chunk; the BPE lives in ``state_dict`` as bytes.
 
@@ -229,7 +228,7 @@ class FastTokenizer(ActionTokenizer):
                     f"corrupted ({type(e).__name__}: {e})"
                 ) from e
             self._set_bpe(bpe)
-            self.config.scale = float(self.fitted_scale)
+            self._set_scale(float(self.fitted_scale))
 
     # ----------------------------------------------------------------- rate figures
     @property
@@ -251,8 +250,13 @@ class FastTokenizer(ActionTokenizer):
 
     @property
     def scale(self) -> float:
-        """The scale in use (fitted when rate matching)."""
+        """The scale in use (fitted when rate matching): the one value encode and decode read."""
         return float(self.fitted_scale)
+
+    def _set_scale(self, scale: float) -> None:
+        """The one way to set the scale: the buffer (weights) and the config's copy (JSON) always agree."""
+        self.fitted_scale.fill_(scale)
+        self.config.scale = scale
 
     @property
     def n_symbols(self) -> int:
@@ -264,6 +268,13 @@ class FastTokenizer(ActionTokenizer):
     def valid_token_ids(self) -> torch.Tensor:
         """All ids a decoder may emit: ``arange(vocab_size)`` (every trained id spells >= 1 coefficient)."""
         return torch.arange(self.vocab_size)
+
+    @property
+    def stop_rule(self) -> StopRule:
+        """Each id spends the coefficients it spells; a chunk spells exactly T * D."""
+        return StopRule(
+            costs=self.token_symbol_counts, budget=self.config.chunk_size * self.config.action_dim
+        )
 
     @property
     def token_symbol_counts(self) -> torch.Tensor:
@@ -313,8 +324,7 @@ class FastTokenizer(ActionTokenizer):
                 raise ValueError(self._alphabet_error(coeffs, scale))
         else:
             scale, result = self._search_scale(coeffs, target)
-        self.fitted_scale.fill_(scale)
-        self.config.scale = scale
+        self._set_scale(scale)
         self.coeff_min.fill_(result.coeff_min)
         self.coeff_max.fill_(result.coeff_max)
         self.fitted_mean_tokens.fill_(float(result.lengths.mean()))
@@ -396,11 +406,10 @@ class FastTokenizer(ActionTokenizer):
         return scale, result
 
     # ----------------------------------------------------------------- encode / decode
-    def encode(self, actions: torch.Tensor) -> TokenIds:
+    def _encode(self, actions: torch.Tensor) -> TokenIds:
         """Normalized chunks (B, T, D) -> ids (B, L) padded with 0 to the batch's longest, with a mask."""
         bpe = self._require_fitted()
-        self.check_chunks(actions)
-        x = canonicalize(actions.detach().to("cpu", torch.float64), tuple(self.config.gripper_dims))
+        x = actions.detach().to("cpu", torch.float64)
         q = np.round(dct_coefficients(x.numpy()) * self.scale).astype(np.int64)  # (B, T * D)
         lo, hi = int(self.coeff_min), int(self.coeff_max)
         outside = (q < lo) | (q > hi)
@@ -426,28 +435,15 @@ class FastTokenizer(ActionTokenizer):
             ids=torch.from_numpy(ids).to(actions.device), mask=torch.from_numpy(mask).to(actions.device)
         )
 
-    def decode(
-        self, ids: torch.Tensor, mask: torch.Tensor | None = None, prev_action: torch.Tensor | None = None
-    ) -> Decoded:
+    def _decode(self, ids: torch.Tensor, mask: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
         """Ids (B, L) [+ mask] -> chunks (B, T, D) and a per-sample validity flag.
 
         A row is valid when all its real ids are in [0, vocab_size) and they spell exactly T * D coefficients
-        in the fitted range. Invalid rows are handled by ``config.on_invalid`` (see :class:`FastConfig`).
-
-        Args:
-            ids: (B, L) ids; positions where ``mask`` is False are ignored (pass the mask: pad id 0 is a real id).
-            mask: (B, L) bool, or None when every position is real.
-            prev_action: (B, D) normalized previous action; required when ``on_invalid="hold"``.
+        in the fitted range. Invalid rows hold a best-effort reconstruction, or raise with
+        ``on_invalid="raise"``, or hold :meth:`fallback_chunk` with ``"hold"`` (see :class:`FastConfig`).
         """
         bpe = self._require_fitted()
         k = self.config.chunk_size * self.config.action_dim
-        ids = self.as_id_tensor(ids)
-        if ids.ndim != 2:
-            raise ValueError(f"expected token ids of shape (B, L), got {tuple(ids.shape)}")
-        if mask is not None and tuple(mask.shape) != tuple(ids.shape):
-            raise ValueError(f"mask shape {tuple(mask.shape)} does not match ids shape {tuple(ids.shape)}")
-        if self.config.on_invalid == "hold" and prev_action is None:
-            raise ValueError("on_invalid='hold' needs prev_action (B, D), the previous normalized action")
         ids_np = ids.detach().cpu().numpy().astype(np.int64)  # (B, L)
         real = (
             np.ones(ids_np.shape, bool) if mask is None else torch.as_tensor(mask).cpu().numpy().astype(bool)
@@ -470,10 +466,7 @@ class FastTokenizer(ActionTokenizer):
         alphabet_ok = ((symbols >= 0) & (symbols < self.n_symbols) | ~present).all(axis=1)  # (B,)
         coeffs = np.where(present, np.clip(symbols, 0, self.n_symbols - 1) + int(self.coeff_min), 0)
         valid = (n_out_of_range == 0) & full & alphabet_ok  # (B,)
-        x = inverse_dct(coeffs / self.scale, self.config.chunk_size, self.config.action_dim)  # (B, T, D)
-        actions = canonicalize(torch.from_numpy(x), tuple(self.config.gripper_dims)).float()
-        valid_t = torch.from_numpy(valid)
-        if not valid.all():
+        if self.config.on_invalid == "raise" and not valid.all():
             reasons = [
                 f"{n_out_of_range[i]} ids outside [0, {self.vocab_size})"
                 if n_out_of_range[i]
@@ -484,24 +477,19 @@ class FastTokenizer(ActionTokenizer):
                 )
                 for i in range(len(texts))
             ]
-            actions = self._on_invalid(actions, valid_t, reasons, prev_action)
-        return Decoded(actions=actions.to(ids.device), valid=valid_t.to(ids.device))
-
-    def _on_invalid(
-        self, actions: torch.Tensor, valid: torch.Tensor, reasons: list[str], prev: torch.Tensor | None
-    ) -> torch.Tensor:
-        """Apply ``config.on_invalid`` to the invalid rows of ``actions`` (B, T, D)."""
-        if self.config.on_invalid == "flag":
-            return actions
-        bad = (~valid).nonzero().flatten().tolist()
-        if self.config.on_invalid == "raise":
+            bad = np.flatnonzero(~valid).tolist()
             detail = "; ".join(f"sample {i}: {reasons[i]}" for i in bad[:5])
             raise ValueError(f"FAST decode: {len(bad)} malformed token sequences ({detail})")
-        assert prev is not None
-        hold = self.hold_chunk(prev)  # (B, T, D)
-        if hold.shape[0] != actions.shape[0]:
-            raise ValueError(f"prev_action has {hold.shape[0]} rows for {actions.shape[0]} token sequences")
-        return torch.where(valid[:, None, None], actions, hold)
+        x = inverse_dct(coeffs / self.scale, self.config.chunk_size, self.config.action_dim)  # (B, T, D)
+        return torch.from_numpy(x), torch.from_numpy(valid)
+
+    def fallback_chunk(self, prev_action: torch.Tensor | None) -> torch.Tensor | None:
+        """With ``on_invalid="hold"``, :meth:`hold_chunk` of ``prev_action`` (required); else None."""
+        if self.config.on_invalid != "hold":
+            return None
+        if prev_action is None:
+            raise ValueError("on_invalid='hold' needs prev_action (B, D), the previous normalized action")
+        return self.hold_chunk(prev_action)
 
     def hold_chunk(self, prev_action: torch.Tensor) -> torch.Tensor:
         """The ``"hold"`` chunk (B, T, D): zero raw delta on non-gripper dims, ``prev_action``'s gripper.

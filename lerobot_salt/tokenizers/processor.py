@@ -6,7 +6,7 @@ complementary data as ``action.tokens`` (B, L) int64 and ``action.token_mask`` (
 ``policy.forward`` as batch keys; the action itself stays in the transition.
 
     raw action (B, T, D) --NormalizerProcessorStep (QUANTILES, the tokenizer's stats)--> [-1, 1]
-        --SaltActionTokenizerProcessorStep: canonicalize (clip, gripper sign; idempotent) -> tokenizer.encode
+        --SaltActionTokenizerProcessorStep: check -> tokenizer.encode (canonicalizes: clip, gripper sign)
         --> complementary_data["action.tokens"], ["action.token_mask"]
 
 The action is normalized exactly once, by LeRobot's ``NormalizerProcessorStep`` fed with the tokenizer's
@@ -28,7 +28,6 @@ import logging
 from dataclasses import dataclass, field
 from typing import Any
 
-import draccus
 import numpy as np
 import torch
 from lerobot.configs import NormalizationMode, PipelineFeatureType, PolicyFeature
@@ -36,8 +35,8 @@ from lerobot.lerobot_types import EnvTransition, TransitionKey
 from lerobot.processor import ProcessorStep, ProcessorStepRegistry
 from lerobot.utils.constants import ACTION, ACTION_TOKEN_MASK, ACTION_TOKENS
 
-from lerobot_salt.tokenizers.base import ActionTokenizer, split_config
-from lerobot_salt.tokenizers.normalization import GRIPPER_TOLERANCE, canonicalize, lerobot_stats
+from lerobot_salt.tokenizers.base import ActionTokenizer
+from lerobot_salt.tokenizers.normalization import GRIPPER_TOLERANCE, lerobot_stats
 
 logger = logging.getLogger(__name__)
 
@@ -66,12 +65,6 @@ def tokenizer_dataset_stats(
     stats = dict(dataset_stats or {})
     stats[action_key] = lerobot_stats(tokenizer.stats)
     return stats
-
-
-def _build_tokenizer(config: dict[str, Any]) -> ActionTokenizer:
-    """An (unfitted) tokenizer from its JSON config (``type`` + fields), as ``from_pretrained`` builds it."""
-    tok_cls, raw = split_config(config, "tokenizer_config")
-    return tok_cls(draccus.decode(tok_cls.config_class, raw))
 
 
 def _frame_of(complementary_data: dict[str, Any] | None, row: int, step: int) -> str:
@@ -151,7 +144,7 @@ class SaltActionTokenizerProcessorStep(ProcessorStep):
         if self.tokenizer is None:
             if self.tokenizer_config is None:
                 raise ValueError("SaltActionTokenizerProcessorStep needs `tokenizer` or `tokenizer_config`")
-            self.tokenizer = _build_tokenizer(self.tokenizer_config)
+            self.tokenizer = ActionTokenizer.from_config(self.tokenizer_config)
         self.tokenizer_config = self.tokenizer.config_dict()
         self.tokenizer.eval()
         if self.max_action_tokens is not None and self.max_action_tokens < 1:
@@ -197,8 +190,7 @@ class SaltActionTokenizerProcessorStep(ProcessorStep):
         single = action.ndim == 2
         x = action[None] if single else action  # (B, T, D)
         check_normalized_actions(x, tok, complementary_data)
-        x = canonicalize(x.float(), tuple(tok.config.gripper_dims))
-        enc = tok.encode(x)
+        enc = tok.encode(x.float())
         ids, mask = enc.ids, enc.mask  # (B, L)
         width = self.width
         if ids.shape[1] > width:

@@ -2,16 +2,19 @@
 
     dataset --load_episodes--> episodes --split_episodes (90/10, seed 42)--> train / held-out episodes
       train episodes --compute_action_stats--> stats (saved with the tokenizer)
-      Bin / FAST:   tokenizer.fit(all train chunks, normalized (N, T, D))
-      VQ-VAE, SALT: OBJECTIVES[type](config, tokenizer, train episodes) -> TrainingObjective
+      fitted (Bin, FAST):    tokenizer.fit(all train chunks, normalized (N, T, D))
+      trained (VQ-VAE, SALT): config.make_objective(tokenizer, train episodes) -> TrainingObjective
                     loop over batches of EPISODES: collate_episodes -> objective(batch) -> (loss, metrics)
       held-out chunks --encode -> decode--> reconstruction L1 (normalized units), code usage, rate
       output_dir/tokenizer (save_pretrained), metrics.json, training_curves.png [, push_to_hub]
 
-The objective is pluggable: a tokenizer family that is *trained* registers a factory under its config
-``type`` with :func:`register_objective`; the factory returns a :class:`TrainingObjective`, an ``nn.Module``
-that holds the tokenizer as ``.tokenizer`` and implements ``loss(batch) -> (loss, metrics)``. Only its
-trainable parameters and its buffers are checkpointed (a frozen LM inside SALT's objective is not).
+The objective is the family's: a *trained* family's config overrides
+:meth:`~lerobot_salt.tokenizers.base.TokenizerConfig.make_objective`, which returns a
+:class:`~lerobot_salt.tokenizers.base.TrainingObjective`, an ``nn.Module`` that holds the tokenizer as
+``.tokenizer`` and implements ``loss(batch) -> (loss, metrics)``; a fitted family returns None and is fitted
+with ``tokenizer.fit``. Only the objective's trainable parameters and its buffers are checkpointed (a frozen LM
+inside SALT's objective is not). (``OBJECTIVES`` / ``register_objective`` are gone: the config is the one
+registry; ``ReconstructionObjective`` moved to ``lerobot_salt.tokenizers.vqvae``.)
 
 Checkpoints (written atomically: a ``.partial`` directory renamed into place, then ``last`` re-pointed)::
 
@@ -30,7 +33,6 @@ Batches are a pure function of (seed, step): epoch ``e`` visits the train episod
 
 from __future__ import annotations
 
-import abc
 import json
 import logging
 import math
@@ -39,7 +41,7 @@ import random
 import shutil
 import tempfile
 import warnings
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -53,7 +55,12 @@ from torch import nn
 from tqdm import tqdm
 
 from lerobot_salt.atomic import atomic_write_json, chmod_like_umask
-from lerobot_salt.tokenizers.base import CONFIG_NAME, ActionTokenizer, TokenizerConfig, get_tokenizer_class
+from lerobot_salt.tokenizers.base import (
+    CONFIG_NAME,
+    ActionTokenizer,
+    TokenizerConfig,
+    TrainingObjective,  # moved to base; importable from here for one release
+)
 from lerobot_salt.tokenizers.chunking import (
     Episode,
     EpisodeBatch,
@@ -63,7 +70,6 @@ from lerobot_salt.tokenizers.chunking import (
 )
 from lerobot_salt.tokenizers.normalization import compute_action_stats
 from lerobot_salt.tokenizers.rvq import code_histogram_metrics
-from lerobot_salt.tokenizers.vqvae import VQVAEConfig, VQVAETokenizer
 
 logger = logging.getLogger(__name__)
 
@@ -80,6 +86,18 @@ EXACT_RESUME_FIELDS = (
     "seed", "batch_size", "lr", "warmup_steps", "lr_decay_steps", "min_lr_ratio", "weight_decay", "grad_clip_norm",
 )  # fmt: skip
 RNG_FILE = "rng_state.json"
+# The tokenizer family trained when --tokenizer.type is not given.
+DEFAULT_TOKENIZER_TYPE = "vqvae"
+
+
+def default_tokenizer_config() -> TokenizerConfig:
+    """The default ``--tokenizer``: :data:`DEFAULT_TOKENIZER_TYPE` with its defaults."""
+    return TokenizerConfig.get_choice_class(DEFAULT_TOKENIZER_TYPE)()
+
+
+def trained_types() -> list[str]:
+    """Registered tokenizer types that are trained by an objective (the rest are fitted)."""
+    return sorted(n for n, c in TokenizerConfig.get_known_choices().items() if c.is_trained())
 
 
 # ================================================================================================ configs
@@ -107,7 +125,7 @@ class TrainTokenizerConfig:
 
     dataset: TokenizerDatasetConfig
     # The tokenizer family and its hyper-parameters: --tokenizer.type=bin|fast|vqvae|salt.
-    tokenizer: TokenizerConfig = field(default_factory=VQVAEConfig)
+    tokenizer: TokenizerConfig = field(default_factory=default_tokenizer_config)
     # Run directory: checkpoints/, tokenizer/, metrics.json, training_curves.png.
     output_dir: Path | None = None
     # Optimizer steps (trained tokenizers only).
@@ -198,59 +216,6 @@ class TrainTokenizerConfig:
             raise ValueError(f"dataset.val_fraction must be in [0, 1), got {self.dataset.val_fraction}")
 
 
-# ================================================================================================ objectives
-class TrainingObjective(nn.Module, abc.ABC):
-    """What a trained tokenizer family optimises; holds the tokenizer as ``.tokenizer``.
-
-    ``forward`` calls :meth:`loss`, so a ``DistributedDataParallel`` wrapper synchronises gradients.
-    """
-
-    tokenizer: ActionTokenizer
-
-    def forward(self, batch: EpisodeBatch) -> tuple[torch.Tensor, dict[str, float]]:
-        """Same as :meth:`loss` (the entry point DDP wraps)."""
-        return self.loss(batch)
-
-    @abc.abstractmethod
-    def loss(self, batch: EpisodeBatch) -> tuple[torch.Tensor, dict[str, float]]:
-        """Scalar loss to minimise and float metrics to log."""
-
-
-class ReconstructionObjective(TrainingObjective):
-    """The plain VQ-VAE objective: ``tokenizer.training_loss`` (L1 reconstruction + VQ losses)."""
-
-    def __init__(self, tokenizer: ActionTokenizer):
-        super().__init__()
-        self.tokenizer = tokenizer
-
-    def loss(self, batch: EpisodeBatch) -> tuple[torch.Tensor, dict[str, float]]:
-        """L1 reconstruction + commitment (+ codebook) loss of the VQ-VAE on every chunk of ``batch``."""
-        return self.tokenizer.training_loss(batch)
-
-
-ObjectiveFactory = Callable[[TokenizerConfig, ActionTokenizer, list[Episode]], TrainingObjective]
-# config type -> factory(config, tokenizer, train episodes); a type not here is fitted with ``fit``.
-OBJECTIVES: dict[str, ObjectiveFactory] = {}
-
-
-def register_objective(name: str) -> Callable[[ObjectiveFactory], ObjectiveFactory]:
-    """Decorator: train tokenizers of config type ``name`` with the decorated factory's objective."""
-
-    def wrap(factory: ObjectiveFactory) -> ObjectiveFactory:
-        OBJECTIVES[name] = factory
-        return factory
-
-    return wrap
-
-
-@register_objective("vqvae")
-def reconstruction_objective(
-    config: TokenizerConfig, tokenizer: ActionTokenizer, episodes: list[Episode]
-) -> TrainingObjective:
-    """The VQ-VAE objective (reconstruction + commitment)."""
-    return ReconstructionObjective(tokenizer)
-
-
 # ================================================================================================ metrics
 @torch.no_grad()
 def evaluate_reconstruction(tokenizer: ActionTokenizer, batch: EpisodeBatch, chunk_batch: int = 4096) -> dict:
@@ -287,7 +252,7 @@ def evaluate_reconstruction(tokenizer: ActionTokenizer, batch: EpisodeBatch, chu
     ids = torch.cat([i[m] for i, m in zip(all_ids, all_masks, strict=True)])[:, None]  # (tokens, 1)
     perplexity, usage = code_histogram_metrics(ids, tokenizer.vocab_size)
     out["token_perplexity"], out["token_usage"] = float(perplexity[0]), float(usage[0])
-    if isinstance(tokenizer, VQVAETokenizer):  # one codebook per position: per-group code statistics
+    if tokenizer.codebook_per_position:  # one codebook per position: per-group code statistics
         perplexity, usage = code_histogram_metrics(torch.cat(all_ids), tokenizer.vocab_size)
         for g in range(perplexity.numel()):
             out[f"perplexity/g{g}"] = float(perplexity[g])
@@ -562,7 +527,7 @@ def build_tokenizer(cfg: TrainTokenizerConfig, train_episodes: Sequence[Episode]
     stats = compute_action_stats(
         np.concatenate([ep.actions for ep in train_episodes]), gripper_dims=tuple(cfg.tokenizer.gripper_dims)
     )
-    return get_tokenizer_class(cfg.tokenizer.type)(cfg.tokenizer, stats)
+    return cfg.tokenizer.build(stats)
 
 
 def prepare_data(cfg: TrainTokenizerConfig) -> tuple[list[Episode], list[Episode]]:
@@ -577,12 +542,7 @@ def prepare_data(cfg: TrainTokenizerConfig) -> tuple[list[Episode], list[Episode
 
 
 def fit_tokenizer(tokenizer: ActionTokenizer, train: Sequence[Episode]) -> None:
-    """Fit a fixed tokenizer (Bin, FAST) on every normalized chunk of the train episodes."""
-    if not hasattr(tokenizer, "fit"):
-        raise ValueError(
-            f"tokenizer type {tokenizer.config.type!r} has neither a training objective (registered: "
-            f"{sorted(OBJECTIVES)}) nor a fit() method"
-        )
+    """Fit a fitted family's tokenizer (Bin, FAST) on every normalized chunk of the train episodes."""
     batch = collate_episodes(train, tokenizer.stats, tokenizer.config.chunk_size)
     logger.info("fitting %s on %d chunks", tokenizer.config.type, batch.num_chunks)
     tokenizer.fit(batch.chunks)
@@ -664,10 +624,10 @@ def check_output_dir(cfg: TrainTokenizerConfig) -> None:
     kind = cfg.tokenizer.type
     if cfg.resume and cfg.overwrite:
         raise ValueError("--resume=true continues a run and --overwrite=true replaces one: pass only one")
-    if cfg.resume and kind not in OBJECTIVES:
+    if cfg.resume and not cfg.tokenizer.is_trained():
         raise ValueError(
             f"--resume=true continues a trained tokenizer's checkpoints, but {kind!r} is fitted in one pass "
-            f"(trained types: {sorted(OBJECTIVES)}); pass --overwrite=true to fit it again into {out_dir}"
+            f"(trained types: {trained_types()}); pass --overwrite=true to fit it again into {out_dir}"
         )
     ckpt = last_checkpoint(
         out_dir
@@ -707,8 +667,8 @@ def run(cfg: TrainTokenizerConfig) -> dict[str, Any]:
     tokenizer = build_tokenizer(cfg, train)
     history: dict[str, list[dict]] = {"train": [], "val": []}
     kind = cfg.tokenizer.type
-    if kind in OBJECTIVES:
-        objective = OBJECTIVES[kind](cfg.tokenizer, tokenizer, train)
+    objective = cfg.tokenizer.make_objective(tokenizer, train)
+    if objective is not None:
         history = train_objective(cfg, objective, train, val)
         tokenizer = objective.tokenizer
     else:

@@ -31,12 +31,12 @@ from torch import nn
 
 from lerobot_salt.tokenizers.base import (
     ActionTokenizer,
-    Decoded,
     TokenIds,
     TokenizerConfig,
-    register_tokenizer,
+    TrainingObjective,
+    compact_ids,
 )
-from lerobot_salt.tokenizers.chunking import EpisodeBatch
+from lerobot_salt.tokenizers.chunking import Episode, EpisodeBatch
 from lerobot_salt.tokenizers.normalization import ActionStats, canonicalize
 from lerobot_salt.tokenizers.rvq import ResidualVQ, RVQOutput
 
@@ -87,6 +87,10 @@ class VQVAEConfig(TokenizerConfig):
         if not 0.0 <= self.decay < 1.0:
             raise ValueError(f"decay must be in [0, 1), got {self.decay}")
 
+    def make_objective(self, tokenizer: ActionTokenizer, episodes: list[Episode]) -> TrainingObjective:
+        """The VQ-VAE objective (reconstruction + commitment): a trained family."""
+        return ReconstructionObjective(tokenizer)
+
 
 class VQVAEForward(NamedTuple):
     """One training-mode pass over a batch of chunks."""
@@ -106,11 +110,11 @@ def mlp(widths: list[int]) -> nn.Sequential:
     return nn.Sequential(*layers)
 
 
-@register_tokenizer("vqvae")
 class VQVAETokenizer(ActionTokenizer):
     """MLP encoder -> residual VQ -> MLP decoder over flattened normalized chunks."""
 
     config_class = VQVAEConfig
+    codebook_per_position = True  # position g's id indexes residual group g's codebook
 
     def __init__(self, config: VQVAEConfig, stats: ActionStats | None = None):
         super().__init__(config, stats)
@@ -140,13 +144,12 @@ class VQVAETokenizer(ActionTokenizer):
         return float(self.config.num_quantizers)
 
     # ------------------------------------------------------------------------------------ model passes
-    def _encode(self, actions: torch.Tensor) -> torch.Tensor:
-        x = canonicalize(
-            actions, tuple(self.config.gripper_dims)
-        )  # (B, T, D), idempotent on normalized input
-        return self.encoder(x.flatten(1))  # (B, latent_dim)
+    def _encode_chunks(self, chunks: torch.Tensor) -> torch.Tensor:
+        """Canonical chunks (B, T, D) -> encoder latents (B, latent_dim), before quantization."""
+        return self.encoder(chunks.flatten(1))
 
-    def _decode(self, latents: torch.Tensor) -> torch.Tensor:
+    def _decode_latents(self, latents: torch.Tensor) -> torch.Tensor:
+        """Latents (B, latent_dim) -> raw decoder output (B, T, D), not clipped."""
         c = self.config
         return self.decoder(latents).view(-1, c.chunk_size, c.action_dim)  # (B, T, D)
 
@@ -157,8 +160,9 @@ class VQVAETokenizer(ActionTokenizer):
         training-mode call is one EMA step.
         """
         self.check_chunks(chunks)
-        out = self.rvq(self._encode(chunks))
-        return VQVAEForward(self._decode(out.quantized), out.quantized, out)
+        x = canonicalize(chunks, tuple(self.config.gripper_dims))  # (C, T, D), idempotent on normalized input
+        out = self.rvq(self._encode_chunks(x))
+        return VQVAEForward(self._decode_latents(out.quantized), out.quantized, out)
 
     def encode_latents(self, chunks: torch.Tensor) -> torch.Tensor:
         """Quantized latents (C, latent_dim) of normalized chunks (C, T, D), keeping the graph.
@@ -198,40 +202,36 @@ class VQVAETokenizer(ActionTokenizer):
 
     # ------------------------------------------------------------------------------------ the contract
     @torch.no_grad()
-    def encode(self, actions: torch.Tensor) -> TokenIds:
+    def _encode(self, actions: torch.Tensor) -> TokenIds:
         """Normalized chunks (B, T, D) -> ids (B, G) in [0, K), mask all True. Never updates the codebooks."""
-        self.check_chunks(actions)
         if actions.shape[0] == 0:  # an empty batch encodes to no rows (the RVQ refuses empty input)
             ids = torch.zeros(0, self.config.num_quantizers, dtype=torch.long, device=actions.device)
             return TokenIds(ids=ids, mask=torch.ones_like(ids, dtype=torch.bool))
-        ids = self.rvq.encode_indices(self._encode(actions))  # (B, G)
+        ids = self.rvq.encode_indices(self._encode_chunks(actions))  # (B, G)
         return TokenIds(ids=ids, mask=torch.ones_like(ids, dtype=torch.bool))
 
     @torch.no_grad()
-    def decode(self, ids: torch.Tensor, mask: torch.Tensor | None = None) -> Decoded:
-        """Ids (B, L) [+ mask (B, L)] -> chunks (B, T, D) canonicalized, and ``valid`` (B,).
+    def _decode(self, ids: torch.Tensor, mask: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
+        """Ids (B, L) [+ mask (B, L)] -> chunks (B, T, D) and ``valid`` (B,).
 
         A row is valid when it has exactly G real tokens (mask True; all L when no mask) and every one is in
         [0, K). Real tokens are read in order; see the module docstring for how invalid rows are decoded.
         """
         g, k = self.config.num_quantizers, self.config.codebook_size
-        ids = self.as_id_tensor(ids)
-        if ids.ndim != 2:
-            raise ValueError(f"expected integer ids of shape (B, {g}), got {ids.dtype} {tuple(ids.shape)}")
-        if mask is None:
-            mask = torch.ones_like(ids, dtype=torch.bool)
-        if mask.shape != ids.shape:
-            raise ValueError(f"mask shape {tuple(mask.shape)} does not match ids shape {tuple(ids.shape)}")
-        mask = mask.bool()
-        ids = ids.long()
-        order = torch.argsort((~mask).to(torch.int8), dim=1, stable=True)  # real tokens first, in order
-        packed = ids.gather(1, order)[:, :g]  # (B, min(L, G))
-        if packed.shape[1] < g:
-            packed = torch.cat([packed, packed.new_zeros(packed.shape[0], g - packed.shape[1])], dim=1)
-        n_real = mask.sum(dim=1, keepdim=True)  # (B, 1)
-        packed = torch.where(torch.arange(g, device=ids.device) < n_real, packed, 0)  # missing -> code 0
+        packed, n_real = compact_ids(ids, mask, g, fill=0)  # (B, G); missing positions read as code 0
         in_range = ((packed >= 0) & (packed < k)).all(dim=1)  # (B,)
-        valid = (n_real.squeeze(1) == g) & in_range
+        valid = (n_real == g) & in_range
         latents = self.rvq.get_output_from_indices(packed.clamp(0, k - 1))  # (B, latent_dim)
-        actions = canonicalize(self._decode(latents), tuple(self.config.gripper_dims))
-        return Decoded(actions=actions.float(), valid=valid)
+        return self._decode_latents(latents), valid
+
+
+class ReconstructionObjective(TrainingObjective):
+    """The plain VQ-VAE objective: ``tokenizer.training_loss`` (L1 reconstruction + VQ losses)."""
+
+    def __init__(self, tokenizer: ActionTokenizer):
+        super().__init__()
+        self.tokenizer = tokenizer
+
+    def loss(self, batch: EpisodeBatch) -> tuple[torch.Tensor, dict[str, float]]:
+        """L1 reconstruction + commitment (+ codebook) loss of the VQ-VAE on every chunk of ``batch``."""
+        return self.tokenizer.training_loss(batch)

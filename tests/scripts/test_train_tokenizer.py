@@ -16,14 +16,12 @@ from lerobot_salt.tokenizers import base as tokenizer_base
 from lerobot_salt.tokenizers import training
 from lerobot_salt.tokenizers.base import ActionTokenizer
 from lerobot_salt.tokenizers.training import (
-    OBJECTIVES,
-    ReconstructionObjective,
     TokenizerDatasetConfig,
     TrainTokenizerConfig,
     episode_batch_indices,
     run,
 )
-from lerobot_salt.tokenizers.vqvae import VQVAEConfig, VQVAETokenizer
+from lerobot_salt.tokenizers.vqvae import ReconstructionObjective, VQVAEConfig, VQVAETokenizer
 from tests.tokenizers.conftest import build_action_dataset
 
 REPO = Path(__file__).resolve().parents[2]
@@ -311,7 +309,9 @@ class ObjectiveWithFrozenPart(ReconstructionObjective):
 
 
 def test_objectives_are_pluggable_and_frozen_weights_not_checkpointed(dataset_root, tmp_path, monkeypatch):
-    monkeypatch.setitem(OBJECTIVES, "vqvae", lambda cfg, tok, eps: ObjectiveWithFrozenPart(tok, eps))
+    monkeypatch.setattr(
+        VQVAEConfig, "make_objective", lambda cfg, tok, eps: ObjectiveWithFrozenPart(tok, eps)
+    )
     out = tmp_path / "plug"
     metrics = run(tiny_cfg(dataset_root, out, steps=4))
     row = metrics["history"]["train"][-1]

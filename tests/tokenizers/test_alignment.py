@@ -14,7 +14,7 @@ from lerobot_salt.tokenizers import ActionTokenizer, VQVAETokenizer, compute_act
 from lerobot_salt.tokenizers.alignment import AlignConfig, SaltConfig, SaltObjective, prefix_slots
 from lerobot_salt.tokenizers.base import get_tokenizer_class
 from lerobot_salt.tokenizers.chunking import Episode, collate_episodes
-from lerobot_salt.tokenizers.training import OBJECTIVES, trainable_state_dict
+from lerobot_salt.tokenizers.training import trainable_state_dict
 
 TASKS = [
     "put the carrot on the plate",
@@ -47,12 +47,12 @@ def objective(lm_dir, cfg: SaltConfig | None = None, eps=None, seed=0) -> tuple[
     torch.manual_seed(seed)
     stats = compute_action_stats(np.concatenate([e.actions for e in eps]))
     tok = get_tokenizer_class("salt")(cfg, stats)
-    return OBJECTIVES["salt"](cfg, tok, eps), eps
+    return cfg.make_objective(tok, eps), eps
 
 
 def test_salt_config_registers_and_builds_a_vqvae(tiny_lm_dir):
     obj, _ = objective(tiny_lm_dir)
-    assert type(obj.tokenizer) is VQVAETokenizer and obj.tokenizer.config.type == "vqvae"
+    assert type(obj.tokenizer) is VQVAETokenizer and obj.tokenizer.config_dict()["type"] == "vqvae"
     assert obj.tokenizer.config.learnable_codebook is False  # EMA, as the VQ-VAE
     assert SaltConfig().latent_dim == 896  # Qwen2.5-0.5B's hidden size
     with pytest.raises(ValueError, match="hidden size 64 but the tokenizer's latent_dim is 32"):

@@ -6,8 +6,8 @@ chunk position ``j`` is the LM id
     lm_id(j, k) = V_lm + block(j) * K + k,          K = tokenizer.vocab_size
 
 where ``block(j)`` is the position's block of K rows. Bin and FAST use one block (their ids mean the same
-thing at every position: a bin index of a shared grid, a BPE token). **Residual-VQ tokenizers (VQ-VAE and
-SALT) get one block per group**, ``block(j) = j``, G * K rows in all: the code ``k`` of group 1 (coarse) and
+thing at every position: a bin index of a shared grid, a BPE token). **Tokenizers with a codebook per
+position (the residual-VQ VAE and SALT: ``tokenizer.codebook_per_position``) get one block per group**, ``block(j) = j``, G * K rows in all: the code ``k`` of group 1 (coarse) and
 the code ``k`` of group 7 (a fine residual) are unrelated vectors, and sharing one input embedding and one
 output row between them (miniVLA's ``bridge_vq_extra`` gives all groups the same 256 ids) makes the LM undo
 that aliasing from position alone; per-group rows also give the paper's ``E_in`` probe one embedding per
@@ -15,10 +15,11 @@ that aliasing from position alone; per-group rows also give the paper's ``E_in``
 ``share_group_ids=True`` restores miniVLA's sharing.
 
 Decoding is constrained by construction: the policy scores only the K rows of the position's block, so an
-out-of-range or wrong-group id cannot be produced. Bin and VQ emit exactly ``tokens_per_chunk`` ids. FAST is
-variable-length with an exact stop rule from its BPE (:attr:`FastTokenizer.token_symbol_counts`): an id is
-allowed while the coefficients spelled so far plus its own do not exceed T * D, and a chunk ends when they
-reach T * D, so every decoded sequence spells exactly one chunk. Training scores the same restricted sets
+out-of-range or wrong-group id cannot be produced. A tokenizer without a stop rule (Bin, VQ) emits exactly
+``tokens_per_chunk`` ids. One with a stop rule (``tokenizer.stop_rule``, FAST's: each id spends the DCT
+coefficients it spells from a budget of T * D) is variable-length: an id is allowed while the spend so far
+plus its own does not exceed the budget, and a chunk ends when it reaches it, so every decoded sequence
+spells exactly one chunk (:meth:`ActionVocabulary.greedy_step`). Training scores the same restricted sets
 (teacher-forced), so the model is trained on the distribution it decodes from.
 
 Axis letters: B batch, L token positions, K ids per block (tokenizer vocabulary), H LM width.
@@ -30,7 +31,6 @@ import torch
 from torch import nn
 
 from lerobot_salt.tokenizers.base import ActionTokenizer
-from lerobot_salt.tokenizers.vqvae import VQVAETokenizer
 
 
 class ActionVocabulary(nn.Module):
@@ -39,34 +39,34 @@ class ActionVocabulary(nn.Module):
     Args:
         tokenizer: the frozen action tokenizer.
         lm_vocab_size: rows of the LM's embedding before the action rows are appended.
-        share_group_ids: residual-VQ tokenizers only: one shared block instead of one block per group.
+        share_group_ids: tokenizers with a codebook per position only: one shared block instead of one per
+            position (group).
     """
 
     def __init__(self, tokenizer: ActionTokenizer, lm_vocab_size: int, share_group_ids: bool = False):
         super().__init__()
-        t, d = tokenizer.config.chunk_size, tokenizer.config.action_dim
         self.k = int(tokenizer.vocab_size)
         self.start = int(lm_vocab_size)
-        counts = getattr(tokenizer, "token_symbol_counts", None)
-        self.variable_length = counts is not None
-        if self.variable_length:
-            self.symbols_per_chunk = t * d
-            self.max_tokens = t * d  # every id spells >= 1 coefficient
+        rule = tokenizer.stop_rule
+        self.variable_length = rule is not None
+        if rule is not None:
+            self.symbols_per_chunk = int(rule.budget)
+            self.max_tokens = int(rule.budget)  # every id spends >= 1
         else:
             if float(tokenizer.tokens_per_chunk) != float(tokenizer.max_tokens_per_chunk):
                 raise ValueError(
                     f"{tokenizer.config.type} tokenizer: {tokenizer.tokens_per_chunk} tokens per chunk on average "
                     f"but up to {tokenizer.max_tokens_per_chunk}; salt_minivla decodes variable-length "
-                    "tokenizers only with a stop rule (token_symbol_counts, as FAST has)"
+                    "tokenizers only with a stop rule (ActionTokenizer.stop_rule, as FAST has)"
                 )
             self.symbols_per_chunk = 0
             self.max_tokens = int(tokenizer.max_tokens_per_chunk)
-        per_group = isinstance(tokenizer, VQVAETokenizer) and not share_group_ids
+        per_group = tokenizer.codebook_per_position and not share_group_ids
         self.num_blocks = self.max_tokens if per_group else 1
         block = torch.arange(self.max_tokens) if per_group else torch.zeros(self.max_tokens, dtype=torch.long)
         self.register_buffer("block_of_position", block, persistent=False)  # (L_max,)
-        sym = counts.long().clone() if counts is not None else torch.zeros(self.k, dtype=torch.long)
-        self.register_buffer("symbol_counts", sym, persistent=False)  # (K,)
+        sym = rule.costs.long().clone() if rule is not None else torch.zeros(self.k, dtype=torch.long)
+        self.register_buffer("symbol_counts", sym, persistent=False)  # (K,) budget each id spends
 
     @property
     def num_rows(self) -> int:
@@ -104,8 +104,36 @@ class ActionVocabulary(nn.Module):
         return out if b is None else out + b[blocks][None]
 
     def allowed(self, remaining: torch.Tensor) -> torch.Tensor:
-        """FAST stop rule: ids whose coefficients fit in ``remaining`` (...,) -> bool (..., K)."""
+        """The stop rule's allowed ids: those whose cost fits in ``remaining`` (...,) -> bool (..., K)."""
         return self.symbol_counts <= remaining[..., None]
+
+    def constrain(self, logits: torch.Tensor, remaining: torch.Tensor) -> torch.Tensor:
+        """Logits (..., K) with the ids the stop rule forbids at budget ``remaining`` (...,) set to the minimum.
+
+        The identity for a tokenizer without a stop rule.
+        """
+        if not self.variable_length:
+            return logits
+        return logits.masked_fill(~self.allowed(remaining), torch.finfo(logits.dtype).min)
+
+    def start_budget(self, batch_size: int, device: torch.device) -> torch.Tensor:
+        """The budget (B,) int64 a chunk starts with (0 without a stop rule: unused)."""
+        return torch.full((batch_size,), self.symbols_per_chunk, dtype=torch.long, device=device)
+
+    def greedy_step(
+        self, logits: torch.Tensor, remaining: torch.Tensor, done: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """One constrained greedy decode step: logits (B, K) -> ``(token (B,), remaining (B,), done (B,))``.
+
+        The token is the best id the stop rule allows; a sample is done once its chunk is complete (the
+        budget spent, with a stop rule); a sample already done keeps its budget. Without a stop rule no
+        sample is ever done early (the caller stops after ``max_tokens``).
+        """
+        token = self.constrain(logits, remaining).argmax(dim=-1)  # (B,)
+        if self.variable_length:
+            remaining = torch.where(done, remaining, remaining - self.symbol_counts[token])
+            done = done | (remaining <= 0)
+        return token, remaining, done
 
     def teacher_forced_remaining(self, ids: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
         """Coefficients still to spell before each position of target ids (B, L) -> (B, L)."""

@@ -265,12 +265,9 @@ class SaltMinivlaPolicy(PreTrainedPolicy):
         with self._autocast():
             ids, mask = self.generate_action_ids(batch)
         prev = self._last_action
-        if getattr(self.action_tokenizer.config, "on_invalid", None) == "hold":
-            if prev is None:  # episode start: "hold" means a zero delta with the gripper open
-                prev = torch.ones(ids.shape[0], self.config.action_dim)
-            decoded = self.action_tokenizer.decode(ids, mask, prev_action=prev)
-        else:
-            decoded = self.action_tokenizer.decode(ids, mask)
+        if prev is None:  # episode start: the previous action is "gripper open, no motion"
+            prev = torch.ones(ids.shape[0], self.config.action_dim)
+        decoded = self.action_tokenizer.decode(ids, mask, prev_action=prev)  # invalid rows: its fallback
         self._handle_invalid(decoded.valid)
         return decoded.actions.to(ids.device)  # (B, T, D) normalized
 
@@ -289,8 +286,7 @@ class SaltMinivlaPolicy(PreTrainedPolicy):
             chunk = self.predict_action_chunk(batch)[:, : self.config.n_action_steps]  # (B, n, D)
             self._action_queue.extend(chunk.transpose(0, 1))
         action = self._action_queue.popleft()
-        if getattr(self.action_tokenizer.config, "on_invalid", None) == "hold":
-            self._last_action = action.detach().cpu()  # FAST's "hold" fallback keeps this gripper
+        self._last_action = action.detach().cpu()  # what a tokenizer's fallback chunk may hold
         return action
 
     # ------------------------------------------------------------------------------------ model
@@ -394,10 +390,8 @@ class SaltMinivlaPolicy(PreTrainedPolicy):
         ).last_hidden_state
         hidden = hidden[:, prefix.shape[1] - 1 :]  # (B, L, H_lm): the state before each action token
         logits = self.action_vocab.logits(hidden, self.lm.get_output_embeddings())  # (B, L, K)
-        if self.action_vocab.variable_length:
-            remaining = self.action_vocab.teacher_forced_remaining(targets, mask)  # (B, L)
-            logits = logits.masked_fill(~self.action_vocab.allowed(remaining), torch.finfo(logits.dtype).min)
-        return logits
+        remaining = self.action_vocab.teacher_forced_remaining(targets, mask)  # (B, L)
+        return self.action_vocab.constrain(logits, remaining)  # the stop rule's allowed ids only
 
     def generate_action_ids(self, batch: dict[str, Tensor]) -> tuple[Tensor, Tensor]:
         """Greedy, KV-cached, constrained decoding -> tokenizer ids (B, L) and mask (B, L).
