@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from lerobot_salt.analysis.probes import ProbeResult
+from lerobot_salt.atomic import atomic_save_figure
 
 
 def _figure(*args, **kwargs):
@@ -24,13 +25,10 @@ def _figure(*args, **kwargs):
 
 
 def _save(plt, fig, path: str | os.PathLike) -> Path:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.partial.png")
-    fig.savefig(tmp, dpi=110)
-    plt.close(fig)
-    os.replace(tmp, path)
-    return path
+    try:
+        return atomic_save_figure(fig, path, dpi=110)
+    finally:
+        plt.close(fig)
 
 
 def plot_confusion(result: ProbeResult, path: str | os.PathLike, title: str | None = None) -> Path:

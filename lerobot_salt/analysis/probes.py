@@ -56,7 +56,7 @@ from torch import nn
 
 from lerobot_salt.data.reading import Episode
 from lerobot_salt.tokenizers.base import ActionTokenizer
-from lerobot_salt.tokenizers.chunking import chunk_episode
+from lerobot_salt.tokenizers.chunking import chunk_episode, evenly_spaced
 from lerobot_salt.tokenizers.normalization import ActionStats, normalize_actions
 
 logger = logging.getLogger(__name__)
@@ -192,10 +192,8 @@ class ProbeResult:
 
 # ------------------------------------------------------------------------------------------------ inputs
 def _spaced(n: int, cap: int) -> np.ndarray:
-    """Indices of ``min(n, cap)`` evenly spaced items of ``n`` (all when n <= cap)."""
-    if n <= cap:
-        return np.arange(n)
-    return np.floor(np.arange(cap) * (n - 1) / max(cap - 1, 1) + 0.5).astype(np.int64)
+    """Indices of ``min(n, cap)`` evenly spaced items of ``n`` (all when n <= cap; SALT's prefix rule)."""
+    return evenly_spaced(torch.tensor([n]), cap)[0, : min(n, cap)].numpy()
 
 
 def token_inputs(

@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from lerobot_salt.atomic import atomic_write_json
+from lerobot_salt.atomic import atomic_save_figure, atomic_write_json
 
 # Moved to lerobot_salt.data.reading (one module reads datasets); kept here for one release.
 from lerobot_salt.data.reading import episode_instructions as episode_instructions
@@ -461,10 +461,7 @@ def plot_verb_distribution(labels: VerbLabels, counts: Counter, path: str | os.P
     ax.set_title(f"{len(labels.classes)} verb classes, {len(labels.episodes)} episodes ({labels.source})")
     ax.legend(loc="lower right")
     fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.tmp.png")
-    fig.savefig(tmp, dpi=120)
-    plt.close(fig)
-    os.replace(tmp, path)
-    return path
+    try:
+        return atomic_save_figure(fig, path, dpi=120)
+    finally:
+        plt.close(fig)

@@ -51,6 +51,7 @@ from lerobot_salt.lm.soft_prefix import (
     sinusoidal_positions,
     target_token_nll,
 )
+from lerobot_salt.optim import warmup_cosine_lr
 
 # Qwen2's end-of-text token; also used as the pad token, as Qwen2.5 base models do.
 EOS_TOKEN = "<|endoftext|>"
@@ -273,12 +274,8 @@ def pretrain_instruction_lm(
     embed = model.get_input_embeddings()
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay, betas=(0.9, 0.98))
 
-    def lr_at(step: int) -> float:
-        if step < cfg.warmup_steps:
-            return cfg.lr * (step + 1) / cfg.warmup_steps
-        frac = (step - cfg.warmup_steps) / max(1, cfg.steps - cfg.warmup_steps)
-        return cfg.lr * (0.1 + 0.9 * 0.5 * (1 + math.cos(math.pi * frac)))
-
+    # Linear warmup, then cosine from the end of the warmup to 0.1 x lr at the last step.
+    decay_steps = max(1, cfg.steps - cfg.warmup_steps)
     model.train()
     losses = []
     bar = tqdm(range(cfg.steps), desc="pretrain LM", leave=False, mininterval=5)
@@ -289,7 +286,9 @@ def pretrain_instruction_lm(
         inputs = build_prefixed_inputs(embed, prefix, prefix_mask, prompt, tgt.ids, tgt.mask)
         loss = target_token_nll(model, inputs).nll.mean()
         for group in opt.param_groups:
-            group["lr"] = lr_at(step)
+            group["lr"] = warmup_cosine_lr(
+                step, cfg.lr, cfg.warmup_steps, decay_steps, min_ratio=0.1, decay_start=cfg.warmup_steps
+            )
         opt.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)

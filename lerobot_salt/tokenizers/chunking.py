@@ -110,6 +110,28 @@ def chunk_episode(actions: np.ndarray | torch.Tensor, chunk_size: int) -> tuple[
     return padded.reshape(n, chunk_size, d), mask.reshape(n, chunk_size)
 
 
+def evenly_spaced(counts: torch.Tensor, cap: int) -> torch.Tensor:
+    """Which of ``n`` items to keep when at most ``cap`` may be: the rule the SALT prefix and the probes share.
+
+    An episode of ``n <= cap`` items keeps them all (positions ``0 .. n-1``); a longer one keeps ``cap``
+    evenly spaced ones, first and last included: position ``k`` -> ``round_half_up(k (n - 1) / (cap - 1))``,
+    computed in integers (exact for any ``n``).
+
+    Args:
+        counts: items per episode, shape (E,), integer.
+        cap: the most items kept, >= 1.
+
+    Returns:
+        Item positions, shape (E, M) with ``M = min(max(counts), cap)``, int64; row ``e`` is valid in its first
+        ``min(counts[e], cap)`` entries (the rest repeat ``k``: mask them).
+    """
+    counts = counts.long()
+    k = torch.arange(int(counts.clamp(max=cap).max()), device=counts.device)[None]  # (1, M)
+    den = max(cap - 1, 1)
+    spaced = (2 * k * (counts[:, None] - 1) + den) // (2 * den)  # floor(k (n-1) / den + 1/2), (E, M)
+    return torch.where(counts[:, None] > cap, spaced, k)
+
+
 def collate_episodes(episodes: Sequence[Episode], stats: ActionStats, chunk_size: int) -> EpisodeBatch:
     """Chunk and normalize a batch of episodes into one :class:`EpisodeBatch` covering every chunk.
 

@@ -171,3 +171,18 @@ def test_load_episodes_empty_dataset(tmp_path):
     root = _tiny_dataset(tmp_path / "empty", 0)
     with pytest.raises(ValueError, match="no episodes"):
         load_episodes("local/tiny", root)
+
+
+def test_evenly_spaced_keeps_all_or_cap_positions_first_and_last_included():
+    from lerobot_salt.tokenizers.chunking import evenly_spaced
+
+    pos = evenly_spaced(torch.tensor([10, 3, 8, 1]), 4)  # (E, M) with M = min(max n, cap) = 4
+    assert pos.shape == (4, 4) and pos.dtype == torch.int64
+    assert pos[0].tolist() == [0, 3, 6, 9]  # 10 -> 4: k * 9 / 3
+    assert pos[1, :3].tolist() == [0, 1, 2]  # 3 <= cap: all kept
+    assert pos[2].tolist() == [0, 2, 5, 7]  # 8 -> 4: k * 7 / 3 = 0, 2.33, 4.67, 7 rounded
+    assert pos[3, :1].tolist() == [0]
+    assert evenly_spaced(torch.tensor([8]), 3)[0].tolist() == [0, 4, 7]  # 3.5 rounds half up
+    assert evenly_spaced(torch.tensor([5]), 1)[0].tolist() == [0]
+    big = evenly_spaced(torch.tensor([10**9 + 1]), 3)[0].tolist()
+    assert big == [0, 5 * 10**8, 10**9]  # integer arithmetic: exact far beyond float32
