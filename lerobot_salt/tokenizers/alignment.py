@@ -75,8 +75,9 @@ from lerobot_salt.lm.soft_prefix import (
     sinusoidal_positions,
     target_token_nll,
 )
+from lerobot_salt.optim import is_distributed
 from lerobot_salt.tokenizers.base import ActionTokenizer, TokenizerConfig, TrainingObjective
-from lerobot_salt.tokenizers.chunking import Episode, EpisodeBatch
+from lerobot_salt.tokenizers.chunking import Episode, EpisodeBatch, evenly_spaced
 from lerobot_salt.tokenizers.vqvae import VQVAEConfig, VQVAETokenizer
 
 logger = logging.getLogger(__name__)
@@ -207,10 +208,8 @@ def prefix_slots(batch: EpisodeBatch, max_chunks: int) -> tuple[torch.Tensor, to
     table = torch.full((e_count, int(pos.max()) + 1), -1, dtype=torch.long, device=device)
     table[ep, pos] = torch.arange(batch.num_chunks, device=device)  # (E, N_max) chunk index by position
     m = torch.clamp(n_chunks, max=max_chunks)  # (E,) slots per episode
-    k = torch.arange(int(m.max()), device=device)[None]  # (1, M)
-    spaced = torch.floor(k * (n_chunks[:, None] - 1) / max(max_chunks - 1, 1) + 0.5).long()  # (E, M)
-    position = torch.where(n_chunks[:, None] > max_chunks, spaced, k).clamp(max=table.shape[1] - 1)
-    mask = k < m[:, None]  # (E, M)
+    position = evenly_spaced(n_chunks, max_chunks).clamp(max=table.shape[1] - 1)  # (E, M)
+    mask = torch.arange(position.shape[1], device=device)[None] < m[:, None]  # (E, M)
     index = table.gather(1, position)  # (E, M)
     if bool((index[mask] < 0).any()):
         raise ValueError("chunk_pos of an episode is not 0..N-1; cannot order its prefix")
@@ -323,7 +322,7 @@ class SaltObjective(TrainingObjective):
     def _init_gain(self, latents: torch.Tensor) -> None:
         """Set g so the prefix content has the RMS of the LM's input embeddings (mean over processes)."""
         rms = latents.float().pow(2).mean().sqrt().clamp_min(1e-8)
-        if dist.is_available() and dist.is_initialized() and dist.get_world_size() > 1:
+        if is_distributed():
             dist.all_reduce(rms)
             rms /= dist.get_world_size()
         self.log_gain.fill_(math.log(self.frozen.embedding_rms) - float(rms.log()))

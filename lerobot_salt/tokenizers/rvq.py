@@ -36,6 +36,8 @@ import torch.distributed as dist
 import torch.nn.functional as F  # noqa: N812
 from torch import nn
 
+from lerobot_salt.optim import is_distributed
+
 # Laplace smoothing constant of the EMA cluster sizes (VQ-VAE / Sonnet's epsilon).
 LAPLACE_EPS = 1e-5
 
@@ -87,10 +89,6 @@ def code_histogram_metrics(indices: torch.Tensor, codebook_size: int) -> tuple[t
     p = counts / max(b, 1)
     entropy = -(p * torch.log(p.clamp_min(1e-12))).sum(dim=1)  # (G,)
     return entropy.exp(), (counts > 0).float().mean(dim=1)
-
-
-def _distributed() -> bool:
-    return dist.is_available() and dist.is_initialized() and dist.get_world_size() > 1
 
 
 class ResidualVQ(nn.Module):
@@ -212,7 +210,7 @@ class ResidualVQ(nn.Module):
         counts = torch.bincount(idx, minlength=k).to(residual.dtype)  # (K,)
         sums = torch.zeros(k, self.dim, dtype=residual.dtype, device=residual.device)
         sums.index_add_(0, idx, residual)  # (K, dim)
-        if _distributed():
+        if is_distributed():
             dist.all_reduce(counts)
             dist.all_reduce(sums)
         self.cluster_size[g].mul_(self.decay).add_(counts, alpha=1.0 - self.decay)
@@ -253,7 +251,7 @@ class ResidualVQ(nn.Module):
         self.initted.fill_(True)
 
     def _broadcast_group(self, g: int) -> None:
-        if _distributed():
+        if is_distributed():
             for t in (self.codebooks.data[g], self.embed_avg[g], self.cluster_size[g]):
                 buf = t.contiguous()
                 dist.broadcast(buf, src=0)

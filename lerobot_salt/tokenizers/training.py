@@ -35,7 +35,6 @@ from __future__ import annotations
 
 import json
 import logging
-import math
 import os
 import random
 import shutil
@@ -54,7 +53,8 @@ from safetensors.torch import load_file, save_file
 from torch import nn
 from tqdm import tqdm
 
-from lerobot_salt.atomic import atomic_write_json, chmod_like_umask
+from lerobot_salt.atomic import atomic_save_figure, atomic_write_json, chmod_like_umask
+from lerobot_salt.optim import warmup_cosine_lr
 from lerobot_salt.tokenizers.base import (
     CONFIG_NAME,
     ActionTokenizer,
@@ -303,11 +303,10 @@ def plot_curves(history: dict[str, list[dict]], path: Path) -> Path:
         if ax.lines:
             ax.legend(fontsize=7)
     fig.tight_layout()
-    tmp = path.with_name(f".{path.name}.partial.png")
-    fig.savefig(tmp, dpi=110)
-    plt.close(fig)
-    os.replace(tmp, path)
-    return path
+    try:
+        return atomic_save_figure(fig, path, dpi=110)
+    finally:
+        plt.close(fig)
 
 
 # ================================================================================================ checkpoints
@@ -513,13 +512,7 @@ def learning_rate(cfg: TrainTokenizerConfig, step: int) -> float:
 
     A pure function of the step (no scheduler state to checkpoint), so resuming is exact.
     """
-    factor = 1.0
-    if cfg.lr_decay_steps > 0:
-        progress = min(step, cfg.lr_decay_steps) / cfg.lr_decay_steps
-        factor = cfg.min_lr_ratio + (1.0 - cfg.min_lr_ratio) * 0.5 * (1.0 + math.cos(math.pi * progress))
-    if step < cfg.warmup_steps:
-        factor *= (step + 1) / cfg.warmup_steps
-    return cfg.lr * factor
+    return warmup_cosine_lr(step, cfg.lr, cfg.warmup_steps, cfg.lr_decay_steps, cfg.min_lr_ratio)
 
 
 def build_tokenizer(cfg: TrainTokenizerConfig, train_episodes: Sequence[Episode]) -> ActionTokenizer:
