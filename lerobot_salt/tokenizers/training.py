@@ -37,7 +37,6 @@ import json
 import logging
 import os
 import random
-import shutil
 import tempfile
 import warnings
 from collections.abc import Sequence
@@ -53,7 +52,7 @@ from safetensors.torch import load_file, save_file
 from torch import nn
 from tqdm import tqdm
 
-from lerobot_salt.atomic import atomic_save_figure, atomic_write_json, chmod_like_umask
+from lerobot_salt.atomic import atomic_save_figure, atomic_write_json, chmod_like_umask, staged_directory
 from lerobot_salt.optim import warmup_cosine_lr
 from lerobot_salt.tokenizers.base import (
     CONFIG_NAME,
@@ -405,22 +404,16 @@ def save_checkpoint(
     root = output_dir / CHECKPOINTS_DIR
     root.mkdir(parents=True, exist_ok=True)
     name = f"{step:06d}"
-    tmp = Path(tempfile.mkdtemp(prefix=f".{name}.partial-", dir=root))
-    try:
+    final = root / name
+    with staged_directory(final) as tmp:  # in a .<name>.partial-* folder until complete; replaces an old one
+        tmp.mkdir()
         save_file(trainable_state_dict(objective), str(tmp / "model.safetensors"))
         save_optimizer_state(optimizer, tmp / OPTIMIZER_FILE)
         (tmp / RNG_FILE).write_text(json.dumps(rng_state()))
         (tmp / "training_state.json").write_text(json.dumps({"step": step, "history": history}))
         (tmp / "train_config.json").write_text(json.dumps(_config_json(cfg), indent=2))
-        for path in [tmp, *tmp.iterdir()]:  # mkdtemp and safetensors' own temp file give 0700 / 0600
+        for path in tmp.iterdir():  # safetensors' own temp file gives 0600
             chmod_like_umask(path)
-        final = root / name
-        if final.exists():
-            shutil.rmtree(final)
-        tmp.rename(final)
-    finally:
-        if tmp.exists():
-            shutil.rmtree(tmp)
     link_tmp = root / f".{LAST_LINK}.tmp-{os.getpid()}"
     if link_tmp.is_symlink() or link_tmp.exists():
         link_tmp.unlink()
