@@ -177,9 +177,11 @@ def normalize_instruction(text: str) -> str:
     return " ".join(re.sub(r"[^a-z0-9' ]+", " ", text.lower()).split())
 
 
-def merge_verb(lemma: str, particle: str | None = None) -> str:
-    """The shared merge rule: ``("put", "down") -> "put"``, ``("pick", None) -> "pick up"``."""
-    del particle  # directional variants merge into the verb; only PHRASAL_CLASSES keep a particle
+def merge_verb(lemma: str) -> str:
+    """The shared merge rule: ``"put"`` (put down / on / in) -> ``"put"``, ``"pick"`` -> ``"pick up"``.
+
+    Directional variants merge into the verb whatever particle follows it; only ``PHRASAL_CLASSES`` keep one.
+    """
     return PHRASAL_CLASSES.get(lemma, lemma)
 
 
@@ -252,7 +254,7 @@ def _causative_verb(words: list[str], lemmas: list[str], start: int) -> str | No
     for j in range(end - 1, start, -1):  # never the word right after "let": that is the object
         verb = None if words[j] in OBJECT_STARTS else _base(words[j], lemmas[j], VERB_LEXICON | verbs)
         if verb is not None:
-            return merge_verb(verb, words[end] if end < len(words) and words[end] in PARTICLES else None)
+            return merge_verb(verb)
     return None
 
 
@@ -285,9 +287,8 @@ def verb_from_words(words: list[str], lemmas: list[str] | None = None) -> str | 
     if causative:
         return _causative_verb(words, lemmas, i)
     for j in range(i, len(words)):
-        nxt = words[j + 1] if j + 1 < len(words) else None
         if j == i and words[j] in _JOINED:  # "pickup the cup"
-            verb, nxt = _JOINED[words[j]]
+            verb = _JOINED[words[j]][0]
         elif j == i:  # the imperative's verb: a lexicon verb, any verb with an object, or a misspelt verb
             verb = (
                 _base(words[j], lemmas[j], VERB_LEXICON)
@@ -301,7 +302,7 @@ def verb_from_words(words: list[str], lemmas: list[str] | None = None) -> str | 
         else:
             continue
         if verb is not None:
-            return merge_verb(verb, nxt if nxt in PARTICLES else None)
+            return merge_verb(verb)
     return None
 
 
@@ -311,10 +312,9 @@ def verb_from_parse(doc) -> str | None:
     roots = [t for t in verbs if t.dep_ == "ROOT"]
     if roots or verbs:
         token = (roots or verbs)[0]
-        particles = [c.text.lower() for c in token.children if c.dep_ == "prt"]
         lemma = token.lemma_.lower()
         lemma = _JOINED[lemma][0] if lemma in _JOINED else _repair(lemma) or lemma
-        return merge_verb(lemma, particles[0] if particles else None)
+        return merge_verb(lemma)
     # no verb in the parse: an imperative mis-tagged as a noun ("place ..."), a typo, or no verb at all
     return verb_from_words([t.text.lower() for t in doc], [t.lemma_ for t in doc])
 

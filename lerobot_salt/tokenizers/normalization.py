@@ -160,10 +160,6 @@ class ActionStats:
         """Number of action dimensions D."""
         return int(self.q01.numel())
 
-    def to_dict(self) -> dict[str, torch.Tensor]:
-        """Flat tensors for safetensors (``stats.q01``, ``stats.q99``)."""
-        return {"stats.q01": self.q01.float().contiguous(), "stats.q99": self.q99.float().contiguous()}
-
 
 def _range(stats: ActionStats, like: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """(q01, q99 - q01) on ``like``'s device/dtype, with LeRobot's zero-range rule."""

@@ -20,6 +20,7 @@ from lerobot_salt.data.verbs import (
     episode_instructions,
     label_episodes,
     merge_verb,
+    verb_from_words,
 )
 
 SAMPLE = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "bridge_rlds_sample" / "1.0.0"
@@ -190,9 +191,14 @@ def test_sample_instructions_map_to_put_flip_put_turn(lookup):
 
 
 def test_merge_rules_are_shared():
-    assert [merge_verb("put", p) for p in ("down", "on", "in", None)] == ["put"] * 4
-    assert merge_verb("pick", "up") == merge_verb("pick") == "pick up"
-    assert merge_verb("take", "out") == "take"
+    assert merge_verb("put") == "put" and merge_verb("take") == "take"  # put down / take out: the verb
+    assert merge_verb("pick") == "pick up"  # a phrasal class keeps its particle
+    assert (
+        verb_from_words(["put", "the", "cup", "down"])
+        == verb_from_words(["put", "cup", "in", "sink"])
+        == "put"
+    )
+    assert verb_from_words(["pickup", "the", "cup"]) == "pick up"  # joined "pickup" -> pick + up
 
 
 def test_missing_or_parserless_pipeline_falls_back_to_lookup(tmp_path):
