@@ -72,14 +72,12 @@ from lerobot_salt.data.rlds import RLDSLayout, TFRecord, iter_tfrecord, load_rld
 # Moved to lerobot_salt.data.rlds; kept for one release (benchmarks/bench_convert_bridge.py imports it here).
 from lerobot_salt.data.rlds import crc32c as crc32c
 
+# The episode schema every lerobot-salt dataset shares (fps, robot type, feature keys, dim names).
+from lerobot_salt.data.schema import ACTION_KEY, FPS, IMAGE_PREFIX, ROBOT_TYPE, STATE_KEY, STATE_NAMES
+
 logger = logging.getLogger(__name__)
 
-FPS = 5
-ROBOT_TYPE = "widowx"
-ACTION_KEY = "action"
-STATE_KEY = "observation.state"
-IMAGE_PREFIX = "observation.images."
-MOTOR_NAMES = ["x", "y", "z", "roll", "pitch", "yaw", "gripper"]
+MOTOR_NAMES = STATE_NAMES  # moved to lerobot_salt.data.schema.STATE_NAMES; kept for one release
 ACTION_MODES = ("bridge_orig", "raw")
 SOURCES = ("rlds", "lerobot_v21")
 JPEG_DECODERS = ("tfds", "pil")
@@ -316,9 +314,9 @@ def bridge_features(layout: RLDSLayout, views: list[str], use_videos: bool) -> d
         STATE_KEY: {
             "dtype": "float32",
             "shape": (state_dim,),
-            "names": MOTOR_NAMES[:state_dim] if state_dim == 7 else None,
+            "names": STATE_NAMES[:state_dim] if state_dim == 7 else None,
         },
-        ACTION_KEY: {"dtype": "float32", "shape": (7,), "names": MOTOR_NAMES},
+        ACTION_KEY: {"dtype": "float32", "shape": (7,), "names": STATE_NAMES},
     }
     for v in views:
         features[IMAGE_PREFIX + v] = {

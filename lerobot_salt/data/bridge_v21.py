@@ -24,13 +24,8 @@ import shutil
 from pathlib import Path
 
 from lerobot_salt.atomic import atomic_write_json
-from lerobot_salt.data.bridge import (
-    ACTION_KEY,
-    IMAGE_PREFIX,
-    STATE_KEY,
-    BridgeConvertConfig,
-    check_new_output_dir,
-)
+from lerobot_salt.data.bridge import BridgeConvertConfig, check_new_output_dir
+from lerobot_salt.data.schema import ACTION_KEY, IMAGE_PREFIX, STATE_KEY
 
 logger = logging.getLogger(__name__)
 
