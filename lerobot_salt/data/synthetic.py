@@ -209,8 +209,8 @@ class SyntheticConfig:
     distractors: bool = True
     # Processes that render and PNG-encode episodes while the main process writes (0: all in-process).
     num_workers: int = 2
-    # "fast": LeRobot metadata + direct parquet writing (same files, ~8x faster); "lerobot": LeRobot's own
-    # add_frame / save_episode writer (the reference; slow: ~0.3 s of CPU per episode).
+    # "fast": LeRobot metadata + direct parquet writing (the same files, faster); "lerobot": LeRobot's own
+    # add_frame / save_episode writer (the reference). Their measured times: docs/synthetic.md, "Writing".
     writer: str = "fast"
     # Parquet data file size (MB) before rolling over to the next file (LeRobot's default: 100).
     data_files_size_in_mb: float = 100.0

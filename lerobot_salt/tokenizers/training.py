@@ -131,8 +131,8 @@ class TrainTokenizerConfig:
     steps: int = 3000
     # Episodes per step, over all processes (every chunk of each episode is in the batch).
     batch_size: int = 32
-    # Peak AdamW learning rate. Tuned on the 500-episode synthetic set (docs/tokenizers.md, "Tuning"): 3e-3
-    # with warmup + cosine beat miniVLA's constant 1e-3 (held-out L1 0.144 vs 0.151 at 1,500 steps, latent 64).
+    # Peak AdamW learning rate (3e-3 with warmup + cosine: tuned on the synthetic set; the measurements are in
+    # docs/tokenizers.md, "Tuning").
     lr: float = 3e-3
     # Linear warmup steps from lr / warmup_steps to lr (0: none).
     warmup_steps: int = 100
