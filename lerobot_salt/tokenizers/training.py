@@ -719,3 +719,17 @@ def push_run(
             extra_files=extra,
             card=card,
         )
+
+
+def run_unless_done(cfg: TrainTokenizerConfig) -> tuple[dict[str, Any], bool]:
+    """:func:`run`, unless ``output_dir`` already holds its ``metrics.json``; an interrupted run is resumed.
+
+    Returns:
+        ``(metrics, skipped)``: the metrics of the finished run (read back when skipped).
+    """
+    metrics_path = Path(cfg.output_dir) / METRICS_FILE
+    if metrics_path.is_file():
+        logger.info("%s exists, skipped", metrics_path)
+        return json.loads(metrics_path.read_text()), True
+    cfg.resume = (Path(cfg.output_dir) / CHECKPOINTS_DIR / LAST_LINK).exists()
+    return run(cfg), False
