@@ -71,7 +71,7 @@ def main(argv=None) -> dict:
 
     # 2. Copy every tokenizer-independent weight. The LM's input / output embeddings hold the text rows
     #    [0, start) then the action rows [start, end): only the text rows carry over.
-    start = old.action_vocab.start
+    start = old.model.action_vocab.start
     old_state, new_state = old.state_dict(), new.state_dict()
     copied, action_rows = [], []
     with torch.no_grad():
@@ -99,8 +99,8 @@ def main(argv=None) -> dict:
     kept = [k for k in old_state if not k.startswith("action_tokenizer.")]
     print(
         f"copied {len(copied)} of {len(kept)} tokenizer-independent tensors; text rows of {action_rows}; "
-        f"action rows: {old.action_vocab.end - start} ({old.action_tokenizer.config.type}) -> "
-        f"{new.action_vocab.end - start} ({new_tok.config.type}), untrained"
+        f"action rows: {old.model.action_vocab.end - start} ({old.action_tokenizer.config.type}) -> "
+        f"{new.model.action_vocab.end - start} ({new_tok.config.type}), untrained"
     )
 
     # 4. Pipelines around the new tokenizer (its statistics normalize the action) and save it all.

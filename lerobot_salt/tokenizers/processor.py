@@ -115,6 +115,46 @@ def check_normalized_actions(
             )
 
 
+@torch.no_grad()
+def encode_actions(
+    tokenizer: ActionTokenizer,
+    action: torch.Tensor,
+    width: int,
+    complementary_data: dict[str, Any] | None = None,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Normalized action chunk (B, T, D) or (T, D) -> (ids, mask), (B, W) or (W,), on the action's device.
+
+    The ids are padded (id 0, mask False) to ``width`` positions; a batch whose longest encoding is wider is
+    padded to that instead (with a warning), never truncated: a truncated target would teach a policy
+    malformed sequences.
+
+    Raises:
+        ValueError: on a NaN/inf action or a gripper outside its declared range, before anything is clipped or
+            thresholded; the message names the batch row and step and, when ``complementary_data`` holds
+            LeRobot's ``episode_index`` / ``index``, the episode and frame.
+    """
+    if not isinstance(action, torch.Tensor):
+        raise ValueError(f"action must be a torch.Tensor chunk (B, T, D), got {type(action).__name__}")
+    single = action.ndim == 2
+    x = action[None] if single else action  # (B, T, D)
+    check_normalized_actions(x, tokenizer, complementary_data)
+    enc = tokenizer.encode(x.float())
+    ids, mask = enc.ids, enc.mask  # (B, L)
+    if ids.shape[1] > width:
+        logger.warning(
+            "action tokens: the longest encoding in this batch has %d ids, more than %d; padding this batch "
+            "to %d (raise max_action_tokens to keep a fixed width)",
+            ids.shape[1],
+            width,
+            ids.shape[1],
+        )
+        width = ids.shape[1]
+    pad = width - ids.shape[1]
+    ids = torch.nn.functional.pad(ids, (0, pad), value=0).to(action.device)  # (B, W)
+    mask = torch.nn.functional.pad(mask, (0, pad), value=False).to(action.device)  # (B, W)
+    return (ids[0], mask[0]) if single else (ids, mask)
+
+
 @ProcessorStepRegistry.register(name="salt_action_tokenizer")
 @dataclass
 class SaltActionTokenizerProcessorStep(ProcessorStep):
@@ -172,40 +212,12 @@ class SaltActionTokenizerProcessorStep(ProcessorStep):
         new_transition[TransitionKey.COMPLEMENTARY_DATA] = complementary
         return new_transition
 
-    @torch.no_grad()
     def tokenize(
         self, action: torch.Tensor, complementary_data: dict[str, Any] | None = None
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """Normalized action chunk (B, T, D) or (T, D) -> (ids, mask), (B, W) or (W,), on the action's device.
-
-        Raises:
-            ValueError: on a NaN/inf action or a gripper outside its declared range, before anything is
-                clipped or thresholded; the message names the batch row and step and, when
-                ``complementary_data`` holds LeRobot's ``episode_index`` / ``index``, the episode and frame.
-        """
-        tok = self.tokenizer
-        assert tok is not None
-        if not isinstance(action, torch.Tensor):
-            raise ValueError(f"action must be a torch.Tensor chunk (B, T, D), got {type(action).__name__}")
-        single = action.ndim == 2
-        x = action[None] if single else action  # (B, T, D)
-        check_normalized_actions(x, tok, complementary_data)
-        enc = tok.encode(x.float())
-        ids, mask = enc.ids, enc.mask  # (B, L)
-        width = self.width
-        if ids.shape[1] > width:
-            logger.warning(
-                "action tokens: the longest encoding in this batch has %d ids, more than %d; padding this batch "
-                "to %d (raise max_action_tokens to keep a fixed width)",
-                ids.shape[1],
-                width,
-                ids.shape[1],
-            )
-            width = ids.shape[1]
-        pad = width - ids.shape[1]
-        ids = torch.nn.functional.pad(ids, (0, pad), value=0).to(action.device)  # (B, W)
-        mask = torch.nn.functional.pad(mask, (0, pad), value=False).to(action.device)  # (B, W)
-        return (ids[0], mask[0]) if single else (ids, mask)
+        """Normalized action chunk (B, T, D) or (T, D) -> (ids, mask), (B, W) or (W,): :func:`encode_actions`."""
+        assert self.tokenizer is not None
+        return encode_actions(self.tokenizer, action, self.width, complementary_data)
 
     def get_config(self) -> dict[str, Any]:
         """JSON constructor kwargs: the tokenizer's config (with ``type``) and the token width."""

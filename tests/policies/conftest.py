@@ -218,8 +218,8 @@ def make_distinguishable(policy, seed: int = 0, qk_std: float = 0.3):
     >= 1e-3 at every position (float noise between cached and uncached paths is ~1e-6); a zero image changes
     ~75% of the ids, a missing /255 ~64%, decode positions shifted by one 29-75%.
     """
-    lm = policy.lm
-    vocab = policy.action_vocab
+    lm = policy.model.lm
+    vocab = policy.model.action_vocab
     gen = torch.Generator().manual_seed(seed)
     with torch.no_grad():
         rows = torch.randn(vocab.num_rows, lm.config.hidden_size, generator=gen) * 0.02

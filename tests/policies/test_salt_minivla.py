@@ -6,7 +6,7 @@ import logging
 
 import pytest
 import torch
-from lerobot.utils.constants import ACTION, ACTION_TOKENS, OBS_LANGUAGE_ATTENTION_MASK, OBS_LANGUAGE_TOKENS
+from lerobot.utils.constants import ACTION, OBS_LANGUAGE_ATTENTION_MASK, OBS_LANGUAGE_TOKENS
 
 from lerobot_salt.policies.salt_minivla import (
     SaltMinivlaConfig,
@@ -171,7 +171,7 @@ def test_nan_logits_are_an_error_not_id_zero(tiny_policies):
     """Non-finite weights (or any NaN reaching the LM) never become a silent chunk of id 0."""
     policy, pre, _, ds = tiny_policies("bin")
     batch = pre(fixed_batch(ds))
-    bias = policy.projector.mlp[-1].bias
+    bias = policy.model.projector.mlp[-1].bias
     saved = bias.detach().clone()
     try:
         with torch.no_grad():
@@ -250,18 +250,10 @@ def test_prompt_step_is_self_contained(tiny_lm_dir):
 def test_missing_pipeline_steps_are_named(tiny_policies):
     policy, pre, _, ds = tiny_policies("vqvae")
     batch = pre(fixed_batch(ds))
-    with pytest.raises(KeyError, match="salt_action_tokenizer"):
-        policy.forward({k: v for k, v in batch.items() if k != ACTION_TOKENS})
+    with pytest.raises(KeyError, match="batch has no 'action'.*normalizer_processor"):
+        policy.forward({k: v for k, v in batch.items() if k != ACTION})
     with pytest.raises(KeyError, match="salt_minivla_prompt"):
         policy.predict_action_chunk({k: v for k, v in batch.items() if k != OBS_LANGUAGE_TOKENS})
-
-
-def test_targets_from_another_tokenizer_are_refused(policy_dataset, tokenizer_dirs, vision_dirs, tiny_lm_dir):
-    policy, pre, _, ds = make_tiny_policy("vqvae", policy_dataset, tokenizer_dirs, vision_dirs, tiny_lm_dir)
-    batch = pre(fixed_batch(ds))
-    wrong = {**batch, ACTION_TOKENS: (batch[ACTION_TOKENS] + 1) % policy.action_vocab.k}
-    with pytest.raises(ValueError, match="holds another tokenizer"):
-        policy.forward(wrong)
 
 
 # ------------------------------------------------------------------------------------------------ id mapping
@@ -269,20 +261,20 @@ def test_targets_from_another_tokenizer_are_refused(policy_dataset, tokenizer_di
 
 def test_action_ids_map_to_one_lm_block_per_residual_group(tiny_policies):
     policy, *_ = tiny_policies("vqvae")
-    vocab, tok = policy.action_vocab, policy.action_tokenizer
+    vocab, tok = policy.model.action_vocab, policy.action_tokenizer
     g, k = tok.config.num_quantizers, tok.config.codebook_size
     assert (vocab.num_blocks, vocab.k) == (g, k)
     assert vocab.start == policy.config.lm_backbone_config["vocab_size"]
-    assert policy.lm.get_input_embeddings().num_embeddings == vocab.start + g * k
+    assert policy.model.lm.get_input_embeddings().num_embeddings == vocab.start + g * k
     ids = torch.tensor([[3, 0, 15, 1, 2, 9, 4]])
     assert vocab.to_lm(ids).tolist() == [[vocab.start + j * k + int(ids[0, j]) for j in range(g)]]
     # The restricted logits are exactly the LM head's logits at those rows.
-    hidden = torch.randn(2, g, policy.lm.config.hidden_size)
-    full = policy.lm.get_output_embeddings()(hidden)  # (2, G, V_lm + G*K)
+    hidden = torch.randn(2, g, policy.model.lm.config.hidden_size)
+    full = policy.model.lm.get_output_embeddings()(hidden)  # (2, G, V_lm + G*K)
     expected = torch.stack(
         [full[:, j, vocab.start + j * k : vocab.start + (j + 1) * k] for j in range(g)], dim=1
     )
-    torch.testing.assert_close(vocab.logits(hidden, policy.lm.get_output_embeddings()), expected)
+    torch.testing.assert_close(vocab.logits(hidden, policy.model.lm.get_output_embeddings()), expected)
 
 
 def test_shared_ids_and_bin_use_a_single_block(
@@ -292,15 +284,21 @@ def test_shared_ids_and_bin_use_a_single_block(
         "vqvae", policy_dataset, tokenizer_dirs, vision_dirs, tiny_lm_dir, share_group_ids=True
     )
     ids = torch.tensor([[3, 0, 15, 1, 2, 9, 4]])
-    assert shared.action_vocab.num_blocks == 1
-    assert shared.action_vocab.to_lm(ids).tolist() == [(shared.action_vocab.start + ids[0]).tolist()]
+    assert shared.model.action_vocab.num_blocks == 1
+    assert shared.model.action_vocab.to_lm(ids).tolist() == [
+        (shared.model.action_vocab.start + ids[0]).tolist()
+    ]
     binp, *_ = tiny_policies("bin")
-    assert (binp.action_vocab.num_blocks, binp.action_vocab.k, binp.action_vocab.max_tokens) == (1, 256, 56)
+    assert (
+        binp.model.action_vocab.num_blocks,
+        binp.model.action_vocab.k,
+        binp.model.action_vocab.max_tokens,
+    ) == (1, 256, 56)
 
 
 def test_fast_stop_rule_formula(tiny_policies):
     policy, *_ = tiny_policies("fast")
-    vocab, tok = policy.action_vocab, policy.action_tokenizer
+    vocab, tok = policy.model.action_vocab, policy.action_tokenizer
     counts = tok.token_symbol_counts
     ids = torch.tensor([[1, 2, 3, 0]])
     mask = torch.tensor([[True, True, True, False]])
@@ -340,17 +338,17 @@ def test_cached_greedy_decoding_matches_the_full_forward(kind, distinct_policies
     def capture(module, args, kwargs):
         calls.append(kwargs["position_ids"].detach().clone())
 
-    handle = policy.lm.get_decoder().register_forward_pre_hook(capture, with_kwargs=True)
+    handle = policy.model.lm.get_decoder().register_forward_pre_hook(capture, with_kwargs=True)
     try:
         ids, mask = policy.generate_action_ids(batch)
     finally:
         handle.remove()
     with torch.no_grad():
-        logits = policy._teacher_forced_logits(batch, ids, mask)  # (B, L, K), no cache
+        logits = policy.model.teacher_forced_logits(batch, ids, mask)  # (B, L, K), no cache
     assert _top2_margin(logits, mask) > 1e-4  # the fixture separates ids: equality below is meaningful
     assert torch.equal(torch.where(mask, logits.argmax(-1), 0), ids)
     # Position ids: the prefix ([state,] patches, left-padded prompt) at 0..n-1 over its real tokens, then n, ...
-    patches = len(policy.config.camera_keys) * policy.vision.num_patches + int(policy.config.use_state)
+    patches = len(policy.config.camera_keys) * policy.model.vision.num_patches + int(policy.config.use_state)
     n_real = patches + batch[OBS_LANGUAGE_ATTENTION_MASK].sum(1)
     assert len(calls) == ids.shape[1]  # one prefix pass + one pass per emitted token but the last
     assert torch.equal(calls[0].max(dim=1).values, n_real - 1)
@@ -401,9 +399,9 @@ def test_training_lowers_the_loss_and_keeps_the_tokenizer_frozen(
 def test_action_token_embeddings_export(tiny_policies):
     policy, *_ = tiny_policies("vqvae")
     emb = policy.action_token_input_embeddings()
-    vocab = policy.action_vocab
-    assert emb.shape == (vocab.num_blocks, vocab.k, policy.lm.config.hidden_size)
-    row = policy.lm.get_input_embeddings().weight[vocab.to_lm(torch.tensor([[0, 0, 5]]))[0, 2]]
+    vocab = policy.model.action_vocab
+    assert emb.shape == (vocab.num_blocks, vocab.k, policy.model.lm.config.hidden_size)
+    row = policy.model.lm.get_input_embeddings().weight[vocab.to_lm(torch.tensor([[0, 0, 5]]))[0, 2]]
     torch.testing.assert_close(emb[2, 5], row.detach())
 
 
@@ -422,10 +420,54 @@ def test_save_load_is_strict_and_identical(tiny_policies, tmp_path):
     with pytest.raises(ValueError, match="resolved backbones"):
         SaltMinivlaPolicy(loaded.config, action_tokenizer=loaded.action_tokenizer)
     state = load_file(tmp_path / "ckpt" / "model.safetensors")
-    state.pop(next(k for k in state if k.startswith("projector.")))
+    state.pop(next(k for k in state if k.startswith("model.projector.")))
     save_file(state, tmp_path / "ckpt" / "model.safetensors")
     with pytest.raises(RuntimeError, match="projector"):
         SaltMinivlaPolicy.from_pretrained(tmp_path / "ckpt")
+
+
+def test_checkpoint_from_before_the_policy_network_split_loads_identically(tiny_policies, tmp_path):
+    """A checkpoint of the pre-split layout (network keys at the top level: ``lm.*``, ``vision.*``, ...; a
+    preprocessor with a ``salt_action_tokenizer`` step) loads with identical actions and loss."""
+    import json
+
+    from safetensors.torch import load_file, save_file
+
+    from lerobot_salt.policies.salt_minivla import load_salt_minivla_processors
+    from lerobot_salt.tokenizers.processor import SaltActionTokenizerProcessorStep
+
+    policy, pre, post, ds = tiny_policies("fast")
+    ckpt = tmp_path / "old"
+    policy.save_pretrained(ckpt)
+    old_pre = type(pre)(
+        steps=[
+            *pre.steps[:3],
+            SaltActionTokenizerProcessorStep(tokenizer=policy.action_tokenizer),
+            *pre.steps[3:],
+        ],
+        name=pre.name,
+    )
+    old_pre.save_pretrained(ckpt)
+    post.save_pretrained(ckpt)
+    state = load_file(ckpt / "model.safetensors")
+    assert any(k.startswith("model.lm.") for k in state)
+    legacy = {k.removeprefix("model."): v for k, v in state.items()}
+    assert {k.split(".")[0] for k in legacy} == {"action_tokenizer", "vision", "projector", "lm"}
+    save_file(legacy, ckpt / "model.safetensors", metadata={"format": "pt"})
+    steps = [s["registry_name"] for s in json.loads((ckpt / "policy_preprocessor.json").read_text())["steps"]]
+    assert "salt_action_tokenizer" in steps
+    loaded = SaltMinivlaPolicy.from_pretrained(ckpt)
+    pre2, post2 = load_salt_minivla_processors(ckpt, device="cpu")
+    raw = fixed_batch(ds)
+    torch.testing.assert_close(
+        post2(loaded.predict_action_chunk(pre2(raw))),
+        post(policy.predict_action_chunk(pre(raw))),
+        rtol=0,
+        atol=0,
+    )
+    loaded.train(), policy.train()
+    assert float(loaded.forward(pre2(raw))[0].detach()) == float(policy.forward(pre(raw))[0].detach())
+    policy.eval()
 
 
 def test_saved_policy_needs_no_tokenizer_backbone_or_lm_directory(tiny_policies, tmp_path):
@@ -471,13 +513,13 @@ def test_gradient_checkpointing_and_frozen_towers(policy_dataset, tokenizer_dirs
         gradient_checkpointing=True,
         freeze_vision_backbone=True,
     )
-    assert policy.lm.is_gradient_checkpointing
-    assert not any(p.requires_grad for p in policy.vision.parameters())
+    assert policy.model.lm.is_gradient_checkpointing
+    assert not any(p.requires_grad for p in policy.model.vision.parameters())
     policy.train()
     loss, _ = policy.forward(pre(fixed_batch(ds)))
     loss.backward()
-    assert all(p.grad is None for p in policy.vision.parameters())
-    assert policy.projector.mlp[0].weight.grad.abs().sum() > 0
+    assert all(p.grad is None for p in policy.model.vision.parameters())
+    assert policy.model.projector.mlp[0].weight.grad.abs().sum() > 0
 
 
 def test_validate_processors_names_what_was_lost(tiny_policies):
@@ -571,7 +613,7 @@ def test_evaluate_token_accuracy_counts_real_tokens_only(distinct_policies):
     correct = real = everywhere = positions = 0
     for i in range(0, len(frames), 8):
         batch = pre(default_collate([ds[f] for f in frames[i : i + 8]]))
-        targets, mask = batch[ACTION_TOKENS].long(), batch["action.token_mask"].bool()
+        targets, mask = policy.action_targets(batch)
         expected = policy.action_tokenizer.encode(
             policy.action_tokenizer.normalize(default_collate([ds[f] for f in frames[i : i + 8]])[ACTION])
         )
@@ -580,7 +622,7 @@ def test_evaluate_token_accuracy_counts_real_tokens_only(distinct_policies):
             torch.where(mask, targets, 0)[:, : expected.ids.shape[1]],
         )
         with torch.no_grad():
-            hit = policy._teacher_forced_logits(batch, targets, mask).argmax(-1) == targets  # (B, L)
+            hit = policy.model.teacher_forced_logits(batch, targets, mask).argmax(-1) == targets  # (B, L)
         correct += int(hit[mask].sum())
         real += int(mask.sum())
         everywhere += int(hit.sum())

@@ -29,16 +29,16 @@ def test_state_is_normalized_mean_std_and_projected_to_one_token(state_policy, t
         torch.as_tensor(stats["std"]).float() + 1e-8
     )
     torch.testing.assert_close(batch[OBS_STATE].float(), expected, rtol=1e-5, atol=1e-5)
-    prefix, mask = policy._embed_prefix(batch)
-    plain, plain_mask = tiny_policies("vqvae")[0]._embed_prefix(tiny_policies("vqvae")[1](raw))
+    prefix, mask = policy.model.embed_prefix(batch)
+    plain, plain_mask = tiny_policies("vqvae")[0].model.embed_prefix(tiny_policies("vqvae")[1](raw))
     assert prefix.shape[1] == plain.shape[1] + 1 and bool(mask[:, 0].all())
-    torch.testing.assert_close(prefix[:, 0], policy.state_projector(batch[OBS_STATE].float()))
+    torch.testing.assert_close(prefix[:, 0], policy.model.state_projector(batch[OBS_STATE].float()))
 
 
 def test_the_state_drives_the_output_and_survives_save_load(state_policy, tmp_path):
     policy, pre, _, ds = state_policy
     with torch.no_grad():  # a projector at a scale where the state token moves the argmax
-        for p in policy.state_projector.parameters():
+        for p in policy.model.state_projector.parameters():
             p.copy_(torch.randn(p.shape, generator=torch.Generator().manual_seed(p.numel())))
     batch = pre(fixed_batch(ds))
     ids, _ = policy.generate_action_ids(batch)
@@ -65,7 +65,7 @@ def test_state_bad_input_is_named(state_policy):
 
 def test_without_use_state_the_state_is_ignored(tiny_policies):
     policy, pre, _, ds = tiny_policies("vqvae")
-    assert policy.state_projector is None
+    assert policy.model.state_projector is None
     batch = pre(fixed_batch(ds))
     chunk = policy.predict_action_chunk(batch)
     assert torch.equal(policy.predict_action_chunk({**batch, OBS_STATE: batch[OBS_STATE] * 0 + 5}), chunk)

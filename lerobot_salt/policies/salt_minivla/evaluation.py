@@ -79,10 +79,8 @@ def evaluate_policy_on_dataset(
             )
         real = ~batch.get(f"{ACTION}_is_pad", torch.zeros(raw.shape[:2], dtype=torch.bool))  # (B, T)
         processed = preprocessor(batch)
-        targets, mask = processed["action.tokens"].long(), processed["action.token_mask"].bool()
-        with policy._autocast():
-            logits = policy._teacher_forced_logits(processed, targets, mask)  # (B, L, K)
-        correct += int((logits.argmax(-1) == targets)[mask].sum())
+        predicted, targets, mask = policy.teacher_forced_ids(processed)  # (B, L) each
+        correct += int((predicted == targets)[mask].sum())
         tokens += int(mask.sum())
         chunk = postprocessor(policy.predict_action_chunk(processed)).float().cpu()  # (B, T, D)
         decode_steps.append(policy.last_decode_steps)

@@ -13,9 +13,12 @@ frozen sub-module that decodes them into an action chunk (the pi0-FAST pattern i
                                                                                                          │
       action_tokenizer.decode ─> normalized chunk (B, 8, 7) ─> action queue ─> postprocessor (unnormalize)
 
-Training is teacher-forced cross-entropy on the action tokens only (targets ``action.tokens`` from the
-preprocessor's ``salt_action_tokenizer`` step); the prompt and the patches are context. At inference
-``select_action`` executes each decoded chunk open loop for ``n_action_steps`` steps.
+Two classes, as LeRobot's ACT: :class:`SaltMinivlaPolicy` is the LeRobot API and the one owner of the frozen
+tokenizer (``action_tokenizer.*`` in the checkpoint); :class:`SaltMinivla` is the network (``model.*``: towers,
+projector, LM, action vocabulary). Training is teacher-forced cross-entropy on the action tokens only: the
+policy encodes the preprocessor's normalized action chunk with its tokenizer (:meth:`action_targets`); the
+prompt and the patches are context. At inference ``select_action`` executes each decoded chunk open loop for
+``n_action_steps`` steps. Checkpoints saved before the split (network keys at the top level) load unchanged.
 
 Axis letters: B batch, N patches, L_p prompt tokens, L action-token positions, K ids per position block,
 T chunk steps (8), D action dims (7), H_lm LM width.
@@ -37,15 +40,13 @@ from lerobot.configs import PreTrainedConfig
 from lerobot.policies.pretrained import PreTrainedPolicy
 from lerobot.utils.constants import (
     ACTION,
-    ACTION_TOKEN_MASK,
-    ACTION_TOKENS,
     OBS_LANGUAGE_ATTENTION_MASK,
     OBS_LANGUAGE_TOKENS,
     OBS_STATE,
 )
 from lerobot.utils.device_utils import resolve_safetensors_device
 from safetensors import safe_open
-from safetensors.torch import load_model
+from safetensors.torch import load_file
 from torch import Tensor, nn
 from transformers import DynamicCache
 
@@ -60,13 +61,16 @@ from lerobot_salt.policies.salt_minivla.backbones import (
 )
 from lerobot_salt.policies.salt_minivla.configuration_salt_minivla import SaltMinivlaConfig
 from lerobot_salt.tokenizers.base import ActionTokenizer
-from lerobot_salt.tokenizers.normalization import canonicalize
-from lerobot_salt.tokenizers.processor import SaltActionTokenizerProcessorStep
+from lerobot_salt.tokenizers.processor import encode_actions
 
 logger = logging.getLogger(__name__)
 
 # Prefix of the frozen tokenizer's entries in the policy's state dict / safetensors.
 TOKENIZER_PREFIX = "action_tokenizer."
+# Prefix of the network's entries (SaltMinivlaPolicy.model).
+MODEL_PREFIX = "model."
+# The network's entries in checkpoints saved before the policy / network split, at the top level then.
+LEGACY_NETWORK_PREFIXES = ("vision.", "projector.", "state_projector.", "lm.")
 
 
 def load_action_tokenizer(source: str) -> ActionTokenizer:
@@ -86,10 +90,8 @@ def load_action_tokenizer(source: str) -> ActionTokenizer:
 
 
 def tokenizer_from_state(config: dict[str, Any], state: dict[str, Tensor]) -> ActionTokenizer:
-    """Rebuild a tokenizer from its config JSON and state dict (as the processor step does)."""
-    step = SaltActionTokenizerProcessorStep(tokenizer_config=config)
-    step.load_state_dict(state)
-    return step.tokenizer
+    """Rebuild a tokenizer from its config JSON and state dict (``ActionTokenizer.from_config``)."""
+    return ActionTokenizer.from_config(config, state, where="action_tokenizer_config")
 
 
 def check_tokenizer_fits(tokenizer: ActionTokenizer, config: SaltMinivlaConfig) -> None:
@@ -108,74 +110,39 @@ def check_tokenizer_fits(tokenizer: ActionTokenizer, config: SaltMinivlaConfig) 
         )
 
 
-class SaltMinivlaPolicy(PreTrainedPolicy):
-    """Vision tower(s) -> projector -> causal LM -> action-token ids -> frozen tokenizer -> action chunk."""
+class SaltMinivla(nn.Module):
+    """The network: vision tower(s) -> projector -> causal LM over [patches | prompt | action tokens].
 
-    config_class = SaltMinivlaConfig
-    name = "salt_minivla"
+    It knows the tokenizer only through its :class:`ActionVocabulary` (ids <-> LM rows, the stop rule); the
+    policy that holds it owns the tokenizer. Submodules: ``vision``, ``projector``, ``state_projector``
+    (``use_state`` only), ``lm`` and the ``action_vocab`` buffers.
 
-    def __init__(
-        self,
-        config: SaltMinivlaConfig,
-        action_tokenizer: ActionTokenizer | None = None,
-        dataset_stats: dict | None = None,
-        dataset_meta: Any | None = None,
-        from_checkpoint: bool = False,
-        **kwargs: Any,
-    ):
-        """Build the policy.
+    Args:
+        config: the policy config (resolved backbones filled).
+        tokenizer: the frozen action tokenizer (read for its vocabulary, not kept).
+        load_weights: load the pretrained backbone weights (a first build); False builds them to be filled
+            from a checkpoint.
+    """
 
-        Args:
-            config: the policy config; its *resolved* fields are filled on the first build.
-            action_tokenizer: the tokenizer (``from_pretrained`` passes the one stored in the checkpoint);
-                None loads ``config.action_tokenizer``.
-            dataset_stats: unused (the action statistics are the tokenizer's); accepted from ``make_policy``.
-            dataset_meta: unused; accepted from ``make_policy``.
-            from_checkpoint: set by :meth:`from_pretrained`, which loads every weight after construction; a
-                config whose backbones are already resolved (it comes from a saved policy) is refused
-                otherwise, since its towers would be left uninitialized.
-            **kwargs: ignored keyword arguments from LeRobot's factories.
-        """
-        super().__init__(config)
-        config.validate_features()
-        self.config: SaltMinivlaConfig = config
-        tok = action_tokenizer if action_tokenizer is not None else self._load_configured_tokenizer(config)
-        if config.action_tokenizer_config is not None and tok.config_dict() != config.action_tokenizer_config:
-            raise ValueError(
-                f"the action tokenizer ({tok.config_dict()}) differs from the one this policy was built with "
-                f"({config.action_tokenizer_config}); a trained policy keeps its tokenizer: train anew to swap it"
-            )
-        config.action_tokenizer_config = tok.config_dict()
-        check_tokenizer_fits(tok, config)
-        self.action_tokenizer = tok.eval().requires_grad_(False)
-
-        first_build = config.vision_backbone_configs is None or config.lm_backbone_config is None
-        if not first_build and not from_checkpoint:
-            raise ValueError(
-                "this config records resolved backbones (vision_backbone_configs, lm_backbone_config): it comes "
-                "from a saved policy, whose weights only SaltMinivlaPolicy.from_pretrained(<checkpoint>) loads; "
-                "clear both fields to build a new policy from the pretrained backbones"
-            )
-        if first_build:
-            config.vision_backbone_configs = [resolve_vision_backbone(n) for n in config.vision_backbones]
-            config.lm_backbone_config = resolve_lm_backbone(config.lm_backbone)
+    def __init__(self, config: SaltMinivlaConfig, tokenizer: ActionTokenizer, load_weights: bool):
+        super().__init__()
+        self.config = config
         towers = [
-            build_vision_tower(name, record, config.vision_feature_layer, load_weights=first_build)
+            build_vision_tower(name, record, config.vision_feature_layer, load_weights=load_weights)
             for name, record in zip(config.vision_backbones, config.vision_backbone_configs, strict=True)
         ]
         self.vision = VisionEncoder(towers, config.vision_backbone_configs)
-        self.lm = build_lm(config.lm_backbone, config.lm_backbone_config, load_weights=first_build)
+        self.lm = build_lm(config.lm_backbone, config.lm_backbone_config, load_weights=load_weights)
         self.action_vocab = ActionVocabulary(
-            tok, self.lm.get_input_embeddings().num_embeddings, share_group_ids=config.share_group_ids
+            tokenizer, self.lm.get_input_embeddings().num_embeddings, share_group_ids=config.share_group_ids
         )
         # Append the action rows (first build: drawn from the mean and covariance of the existing embeddings).
-        self.lm.resize_token_embeddings(self.action_vocab.end, mean_resizing=first_build)
-        self._check_context()
+        self.lm.resize_token_embeddings(self.action_vocab.end, mean_resizing=load_weights)
+        self._check_context(config)
         lm_dim = int(self.lm.get_input_embeddings().embedding_dim)
         self.projector = Projector(self.vision.feature_dim, lm_dim, fused=len(towers) > 1)
         # use_state: the normalized state -> one LM-width token (the projector's gelu-mlp shape).
         self.state_projector = Projector(config.state_dim, lm_dim, fused=False) if config.use_state else None
-
         if config.freeze_vision_backbone:
             self.vision.requires_grad_(False)
         if config.gradient_checkpointing:
@@ -184,118 +151,26 @@ class SaltMinivlaPolicy(PreTrainedPolicy):
                     model.gradient_checkpointing_enable(
                         gradient_checkpointing_kwargs={"use_reentrant": False}
                     )
-        self.invalid_chunks = 0  # chunks the tokenizer flagged as malformed since construction
-        self.last_decode_steps = 0  # LM decode steps of the last predict_action_chunk call
-        self._targets_checked = False
-        self.reset()
 
-    def _check_context(self) -> None:
+    def _check_context(self, config: SaltMinivlaConfig) -> None:
         """The longest sequence (patches + prompt + action tokens) must fit the LM's context window."""
         context = getattr(self.lm.config, "max_position_embeddings", None)
-        patches = len(self.config.camera_keys) * self.vision.num_patches
-        longest = (
-            patches
-            + int(self.config.use_state)
-            + self.config.max_prompt_tokens
-            + self.action_vocab.max_tokens
-        )
+        patches = len(config.camera_keys) * self.vision.num_patches
+        longest = patches + int(config.use_state) + config.max_prompt_tokens + self.action_vocab.max_tokens
         if context is not None and longest > context:
             raise ValueError(
                 f"the LM's context is {context} positions but a sample needs up to {longest}: {patches} image "
-                f"patches + max_prompt_tokens={self.config.max_prompt_tokens} + {self.action_vocab.max_tokens} action "
+                f"patches + max_prompt_tokens={config.max_prompt_tokens} + {self.action_vocab.max_tokens} action "
                 "tokens; lower --policy.max_prompt_tokens or use fewer --policy.image_keys"
             )
 
-    @staticmethod
-    def _load_configured_tokenizer(config: SaltMinivlaConfig) -> ActionTokenizer:
-        if config.action_tokenizer is None:
-            raise ValueError(
-                "this policy config records a tokenizer but no weights were given: load a saved policy with "
-                "SaltMinivlaPolicy.from_pretrained(<checkpoint>), or pass --policy.action_tokenizer=<directory>"
-            )
-        return load_action_tokenizer(config.action_tokenizer)
-
-    # ------------------------------------------------------------------------------------ LeRobot API
-    def generate_model_card(self, *args: Any, **kwargs: Any):
-        """LeRobot's card, plus the plugin's install section and tags (lerobot_salt.tokenizers.card)."""
-        from lerobot_salt.tokenizers.card import add_plugin_info
-
-        return add_plugin_info(super().generate_model_card(*args, **kwargs), self.config)
-
-    def get_optim_params(self) -> list[nn.Parameter]:
-        """Trainable parameters: everything but the frozen tokenizer (and a frozen vision tower)."""
-        return [p for p in self.parameters() if p.requires_grad]
-
-    def reset(self) -> None:
-        """Clear the action queue (called by LeRobot at every environment reset)."""
-        self._action_queue: deque[Tensor] = deque(maxlen=self.config.n_action_steps)
-        self._last_action: Tensor | None = None
-
-    def train(self, mode: bool = True) -> SaltMinivlaPolicy:
-        """Set train / eval mode; the tokenizer always stays in eval mode (it is frozen)."""
-        super().train(mode)
-        self.action_tokenizer.eval()
-        return self
-
-    def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict[str, float]]:
-        """Teacher-forced cross-entropy on the action tokens of a preprocessed batch.
-
-        Returns:
-            The mean loss over real action tokens, and ``{"loss", "token_accuracy"}`` as floats.
-        """
-        if ACTION_TOKENS not in batch or ACTION_TOKEN_MASK not in batch:
-            raise KeyError(
-                f"batch has no {ACTION_TOKENS!r} / {ACTION_TOKEN_MASK!r}: the preprocessor lacks its "
-                "salt_action_tokenizer step (build it with make_salt_minivla_pre_post_processors)"
-            )
-        targets = batch[ACTION_TOKENS].long()  # (B, L)
-        mask = batch[ACTION_TOKEN_MASK].bool()  # (B, L)
-        if not self._targets_checked:
-            self._check_targets(batch, targets, mask)
-        logits = self._teacher_forced_logits(batch, targets, mask)  # (B, L, K)
-        loss = F.cross_entropy(logits[mask].float(), targets[mask])
-        with torch.no_grad():
-            accuracy = (logits.argmax(-1) == targets)[mask].float().mean()
-        return loss, {"loss": float(loss.detach()), "token_accuracy": float(accuracy)}
-
-    @torch.no_grad()
-    def predict_action_chunk(self, batch: dict[str, Tensor], **kwargs: Any) -> Tensor:
-        """Greedy constrained decoding of one chunk per sample -> normalized actions (B, T, D)."""
-        self.eval()
-        with self._autocast():
-            ids, mask = self.generate_action_ids(batch)
-        prev = self._last_action
-        if prev is None:  # episode start: the previous action is "gripper open, no motion"
-            prev = torch.ones(ids.shape[0], self.config.action_dim)
-        decoded = self.action_tokenizer.decode(ids, mask, prev_action=prev)  # invalid rows: its fallback
-        self._handle_invalid(decoded.valid)
-        return decoded.actions.to(ids.device)  # (B, T, D) normalized
-
-    @torch.no_grad()
-    def select_action(self, batch: dict[str, Tensor], **kwargs: Any) -> Tensor:
-        """One normalized action (B, D) per call, from the queue of the last decoded chunk."""
-        self.eval()
-        if len(self._action_queue) > 0:
-            queued, now = self._action_queue[0].shape[0], self._batch_size(batch)
-            if now != queued:
-                raise ValueError(
-                    f"select_action got a batch of {now} samples but its queued chunk was predicted for {queued}: "
-                    "call policy.reset() whenever the environments change (lerobot-eval does at every rollout)"
-                )
-        if len(self._action_queue) == 0:
-            chunk = self.predict_action_chunk(batch)[:, : self.config.n_action_steps]  # (B, n, D)
-            self._action_queue.extend(chunk.transpose(0, 1))
-        action = self._action_queue.popleft()
-        self._last_action = action.detach().cpu()  # what a tokenizer's fallback chunk may hold
-        return action
-
-    # ------------------------------------------------------------------------------------ model
-    def _autocast(self):
+    def autocast(self):
+        """bfloat16 autocast on a CUDA device when ``config.dtype`` asks for it; a no-op otherwise."""
         device = next(self.lm.parameters()).device
         enabled = self.config.dtype == "bfloat16" and device.type == "cuda"
         return torch.autocast(device_type=device.type, dtype=torch.bfloat16, enabled=enabled)
 
-    def _batch_size(self, batch: dict[str, Tensor]) -> int:
+    def batch_size(self, batch: dict[str, Tensor]) -> int:
         """Samples in a batch, read from its first camera (the policy's one required input)."""
         key = self.config.camera_keys[0]
         if key not in batch:
@@ -354,7 +229,7 @@ class SaltMinivlaPolicy(PreTrainedPolicy):
             raise ValueError(f"{OBS_STATE!r} has non-finite values in sample(s) {bad} of the batch")
         return state
 
-    def _embed_prefix(self, batch: dict[str, Tensor]) -> tuple[Tensor, Tensor]:
+    def embed_prefix(self, batch: dict[str, Tensor]) -> tuple[Tensor, Tensor]:
         """[State token,] patches of every camera, then the prompt: embeddings (B, S, H_lm) and mask (B, S)."""
         if OBS_LANGUAGE_TOKENS not in batch:
             raise KeyError(
@@ -379,9 +254,9 @@ class SaltMinivlaPolicy(PreTrainedPolicy):
         vis_mask = torch.ones(vis.shape[:2], dtype=torch.bool, device=vis.device)
         return torch.cat([vis, text], dim=1), torch.cat([vis_mask, text_mask], dim=1)
 
-    def _teacher_forced_logits(self, batch: dict[str, Tensor], targets: Tensor, mask: Tensor) -> Tensor:
+    def teacher_forced_logits(self, batch: dict[str, Tensor], targets: Tensor, mask: Tensor) -> Tensor:
         """Logits (B, L, K) over each position's allowed ids, given the true previous tokens."""
-        prefix, prefix_mask = self._embed_prefix(batch)  # (B, S, H_lm), (B, S)
+        prefix, prefix_mask = self.embed_prefix(batch)  # (B, S, H_lm), (B, S)
         inputs = self.lm.get_input_embeddings()(self.action_vocab.to_lm(targets[:, :-1])).to(prefix.dtype)
         embeds = torch.cat([prefix, inputs], dim=1)  # (B, S + L - 1, H_lm)
         attn = torch.cat([prefix_mask, mask[:, :-1]], dim=1)
@@ -393,20 +268,21 @@ class SaltMinivlaPolicy(PreTrainedPolicy):
         remaining = self.action_vocab.teacher_forced_remaining(targets, mask)  # (B, L)
         return self.action_vocab.constrain(logits, remaining)  # the stop rule's allowed ids only
 
-    def generate_action_ids(self, batch: dict[str, Tensor]) -> tuple[Tensor, Tensor]:
-        """Greedy, KV-cached, constrained decoding -> tokenizer ids (B, L) and mask (B, L).
+    @torch.no_grad()
+    def generate(self, batch: dict[str, Tensor]) -> tuple[Tensor, Tensor]:
+        """Greedy, KV-cached, constrained decoding of one chunk per sample -> tokenizer ids (B, L), mask (B, L).
 
-        Bin and VQ emit exactly ``tokens_per_chunk`` ids; FAST stops per sample when its ids spell T * D
-        coefficients (see ``action_vocab``). ``last_decode_steps`` records the LM steps taken.
+        Without a stop rule (Bin, VQ) every sample gets ``tokens_per_chunk`` ids; with one (FAST) a sample stops
+        when its ids complete a chunk (``action_vocab.greedy_step``) and pads with id 0 until all have.
         """
-        vocab = self.action_vocab
-        prefix, attn = self._embed_prefix(batch)  # (B, S, H_lm), (B, S)
-        b, device = prefix.shape[0], prefix.device
-        decoder, head, embed = (
-            self.lm.get_decoder(),
-            self.lm.get_output_embeddings(),
+        vocab, embed, head = (
+            self.action_vocab,
             self.lm.get_input_embeddings(),
+            self.lm.get_output_embeddings(),
         )
+        decoder = self.lm.get_decoder()
+        prefix, attn = self.embed_prefix(batch)  # (B, S, H_lm), (B, S)
+        b, device = prefix.shape[0], prefix.device
         positions = _positions(attn)
         out = decoder(
             inputs_embeds=prefix,
@@ -418,23 +294,21 @@ class SaltMinivlaPolicy(PreTrainedPolicy):
         next_pos = positions[:, -1:] + 1  # (B, 1)
         ids = torch.zeros(b, vocab.max_tokens, dtype=torch.long, device=device)
         mask = torch.zeros(b, vocab.max_tokens, dtype=torch.bool, device=device)
-        remaining = torch.full((b,), vocab.symbols_per_chunk, dtype=torch.long, device=device)
+        remaining = vocab.start_budget(b, device)  # (B,) what the stop rule still allows
         done = torch.zeros(b, dtype=torch.bool, device=device)
-        nan = torch.zeros(b, dtype=torch.bool, device=device)  # a NaN logit's argmax would be a silent id 0
-        steps = 0
+        nan = torch.zeros(b, dtype=torch.bool, device=device)
         for j in range(vocab.max_tokens):
+            # 1. logits over position j's allowed ids, from the last hidden state
             logits = vocab.logits(out.last_hidden_state[:, -1:], head, first_position=j)[:, 0]  # (B, K)
-            nan |= torch.isnan(logits).any(dim=-1)
-            if vocab.variable_length:
-                logits = logits.masked_fill(~vocab.allowed(remaining), torch.finfo(logits.dtype).min)
-            token = logits.argmax(dim=-1)  # (B,)
+            nan |= torch.isnan(logits).any(dim=-1)  # a NaN logit's argmax would be a silent id 0
+            # 2. greedy id under the stop rule; samples done earlier record padding
+            token, remaining, now_done = vocab.greedy_step(logits, remaining, done)
             ids[:, j], mask[:, j] = torch.where(done, 0, token), ~done
-            steps += 1
-            if vocab.variable_length:
-                remaining = torch.where(done, remaining, remaining - vocab.symbol_counts[token])
-                done = done | (remaining <= 0)
+            done = now_done
+            # 3. stop at the longest chunk, or once every sample's chunk is complete
             if j == vocab.max_tokens - 1 or bool(done.all()):
                 break
+            # 4. feed the id back in, one position on, through the KV cache
             attn = torch.cat([attn, torch.ones(b, 1, dtype=torch.bool, device=device)], dim=1)
             out = decoder(
                 inputs_embeds=embed(vocab.to_lm(token[:, None], first_position=j)).to(prefix.dtype),
@@ -449,29 +323,190 @@ class SaltMinivlaPolicy(PreTrainedPolicy):
                 f"the LM gave NaN action logits for sample(s) {nan.nonzero().flatten().tolist()} of the batch "
                 "(non-finite weights or inputs); no action is returned"
             )
-        self.last_decode_steps = steps
-        return ids[:, :steps], mask[:, :steps]
+        return ids[:, : j + 1], mask[:, : j + 1]
 
-    def _check_targets(self, batch: dict[str, Tensor], targets: Tensor, mask: Tensor) -> None:
-        """Once: the preprocessor's ids must be this policy's tokenizer's encoding of the batch's actions."""
-        if ACTION in batch:
-            ref = self.action_tokenizer.encode(
-                canonicalize(batch[ACTION].float(), tuple(self.action_tokenizer.config.gripper_dims))
+    def action_token_input_embeddings(self) -> Tensor:
+        """The LM input embeddings of the action tokens, (num_blocks, K, H_lm) float32 on CPU (the ``E_in`` probe).
+
+        Row ``[g, k]`` embeds tokenizer id ``k`` of block ``g`` (residual group ``g`` for VQ / SALT with
+        per-group ids; a single block otherwise).
+        """
+        vocab = self.action_vocab
+        weight = self.lm.get_input_embeddings().weight[vocab.start : vocab.end]
+        return weight.detach().float().cpu().view(vocab.num_blocks, vocab.k, -1).clone()
+
+
+class SaltMinivlaPolicy(PreTrainedPolicy):
+    """The LeRobot policy: owns the frozen action tokenizer and the :class:`SaltMinivla` network (``model``).
+
+    Training encodes the normalized action chunk with the tokenizer (the targets) and scores the network's
+    teacher-forced logits; inference decodes the network's ids with the tokenizer into an action chunk that
+    ``select_action`` serves step by step. The tokenizer is loaded once, here (from ``config.action_tokenizer``
+    on a first build, from the checkpoint's ``action_tokenizer.*`` tensors otherwise); the pipelines only carry
+    its statistics.
+    """
+
+    config_class = SaltMinivlaConfig
+    name = "salt_minivla"
+
+    def __init__(
+        self,
+        config: SaltMinivlaConfig,
+        action_tokenizer: ActionTokenizer | None = None,
+        dataset_stats: dict | None = None,
+        dataset_meta: Any | None = None,
+        from_checkpoint: bool = False,
+        **kwargs: Any,
+    ):
+        """Build the policy.
+
+        Args:
+            config: the policy config; its *resolved* fields are filled on the first build.
+            action_tokenizer: the tokenizer (``from_pretrained`` passes the one stored in the checkpoint);
+                None loads ``config.action_tokenizer``.
+            dataset_stats: unused (the action statistics are the tokenizer's); accepted from ``make_policy``.
+            dataset_meta: unused; accepted from ``make_policy``.
+            from_checkpoint: set by :meth:`from_pretrained`, which loads every weight after construction; a
+                config whose backbones are already resolved (it comes from a saved policy) is refused
+                otherwise, since its towers would be left uninitialized.
+            **kwargs: ignored keyword arguments from LeRobot's factories.
+        """
+        super().__init__(config)
+        config.validate_features()
+        self.config: SaltMinivlaConfig = config
+        tok = action_tokenizer if action_tokenizer is not None else self._load_configured_tokenizer(config)
+        if config.action_tokenizer_config is not None and tok.config_dict() != config.action_tokenizer_config:
+            raise ValueError(
+                f"the action tokenizer ({tok.config_dict()}) differs from the one this policy was built with "
+                f"({config.action_tokenizer_config}); a trained policy keeps its tokenizer: train anew to swap it"
             )
-            width = ref.ids.shape[1]
-            ref_ids, ref_mask = torch.where(ref.mask, ref.ids, 0).to(targets.device), ref.mask.to(mask.device)
-            same = (
-                width <= targets.shape[1]
-                and torch.equal(ref_mask, mask[:, :width])
-                and not bool(mask[:, width:].any())
-                and torch.equal(ref_ids, torch.where(mask, targets, 0)[:, :width])
+        config.action_tokenizer_config = tok.config_dict()
+        check_tokenizer_fits(tok, config)
+        self.action_tokenizer = tok.eval().requires_grad_(False)
+
+        first_build = config.vision_backbone_configs is None or config.lm_backbone_config is None
+        if not first_build and not from_checkpoint:
+            raise ValueError(
+                "this config records resolved backbones (vision_backbone_configs, lm_backbone_config): it comes "
+                "from a saved policy, whose weights only SaltMinivlaPolicy.from_pretrained(<checkpoint>) loads; "
+                "clear both fields to build a new policy from the pretrained backbones"
             )
-            if not same:
+        if first_build:
+            config.vision_backbone_configs = [resolve_vision_backbone(n) for n in config.vision_backbones]
+            config.lm_backbone_config = resolve_lm_backbone(config.lm_backbone)
+        self.model = SaltMinivla(config, tok, load_weights=first_build)
+        self.invalid_chunks = 0  # chunks the tokenizer flagged as malformed since construction
+        self.last_decode_steps = 0  # LM decode steps of the last predict_action_chunk call
+        self.reset()
+
+    @staticmethod
+    def _load_configured_tokenizer(config: SaltMinivlaConfig) -> ActionTokenizer:
+        if config.action_tokenizer is None:
+            raise ValueError(
+                "this policy config records a tokenizer but no weights were given: load a saved policy with "
+                "SaltMinivlaPolicy.from_pretrained(<checkpoint>), or pass --policy.action_tokenizer=<directory>"
+            )
+        return load_action_tokenizer(config.action_tokenizer)
+
+    # ------------------------------------------------------------------------------------ LeRobot API
+    def generate_model_card(self, *args: Any, **kwargs: Any):
+        """LeRobot's card, plus the plugin's install section and tags (lerobot_salt.tokenizers.card)."""
+        from lerobot_salt.tokenizers.card import add_plugin_info
+
+        return add_plugin_info(super().generate_model_card(*args, **kwargs), self.config)
+
+    def get_optim_params(self) -> list[nn.Parameter]:
+        """Trainable parameters: everything but the frozen tokenizer (and a frozen vision tower)."""
+        return [p for p in self.parameters() if p.requires_grad]
+
+    def reset(self) -> None:
+        """Clear the action queue (called by LeRobot at every environment reset)."""
+        self._action_queue: deque[Tensor] = deque(maxlen=self.config.n_action_steps)
+        self._last_action: Tensor | None = None
+
+    def train(self, mode: bool = True) -> SaltMinivlaPolicy:
+        """Set train / eval mode; the tokenizer always stays in eval mode (it is frozen)."""
+        super().train(mode)
+        self.action_tokenizer.eval()
+        return self
+
+    def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict[str, float]]:
+        """Teacher-forced cross-entropy on the action tokens of a preprocessed batch.
+
+        Returns:
+            The mean loss over real action tokens, and ``{"loss", "token_accuracy"}`` as floats.
+        """
+        targets, mask = self.action_targets(batch)  # (B, L)
+        logits = self.model.teacher_forced_logits(batch, targets, mask)  # (B, L, K)
+        loss = F.cross_entropy(logits[mask].float(), targets[mask])
+        with torch.no_grad():
+            accuracy = (logits.argmax(-1) == targets)[mask].float().mean()
+        return loss, {"loss": float(loss.detach()), "token_accuracy": float(accuracy)}
+
+    @torch.no_grad()
+    def predict_action_chunk(self, batch: dict[str, Tensor], **kwargs: Any) -> Tensor:
+        """Greedy constrained decoding of one chunk per sample -> normalized actions (B, T, D)."""
+        ids, mask = self.generate_action_ids(batch)
+        prev = self._last_action
+        if prev is None:  # episode start: the previous action is "gripper open, no motion"
+            prev = torch.ones(ids.shape[0], self.config.action_dim)
+        decoded = self.action_tokenizer.decode(ids, mask, prev_action=prev)  # invalid rows: its fallback
+        self._handle_invalid(decoded.valid)
+        return decoded.actions.to(ids.device)  # (B, T, D) normalized
+
+    @torch.no_grad()
+    def select_action(self, batch: dict[str, Tensor], **kwargs: Any) -> Tensor:
+        """One normalized action (B, D) per call, from the queue of the last decoded chunk."""
+        self.eval()
+        if len(self._action_queue) > 0:
+            queued, now = self._action_queue[0].shape[0], self.model.batch_size(batch)
+            if now != queued:
                 raise ValueError(
-                    "the preprocessor's action.tokens are not this policy's tokenizer's encoding of the batch: "
-                    "its salt_action_tokenizer step holds another tokenizer than --policy.action_tokenizer"
+                    f"select_action got a batch of {now} samples but its queued chunk was predicted for {queued}: "
+                    "call policy.reset() whenever the environments change (lerobot-eval does at every rollout)"
                 )
-        self._targets_checked = True
+        if len(self._action_queue) == 0:
+            chunk = self.predict_action_chunk(batch)[:, : self.config.n_action_steps]  # (B, n, D)
+            self._action_queue.extend(chunk.transpose(0, 1))
+        action = self._action_queue.popleft()
+        self._last_action = action.detach().cpu()  # what a tokenizer's fallback chunk may hold
+        return action
+
+    # ------------------------------------------------------------------------------------ tokens
+    def action_targets(self, batch: dict[str, Tensor]) -> tuple[Tensor, Tensor]:
+        """The training targets: the tokenizer's ids (B, L) and mask (B, L) of the batch's normalized action.
+
+        ``L`` is the tokenizer's ``max_tokens_per_chunk`` (wider, with a warning, for a batch that needs it).
+        Encoded in float32 outside autocast, so the ids do not depend on the training precision.
+        """
+        if ACTION not in batch:
+            raise KeyError(
+                f"batch has no {ACTION!r}: training needs the normalized action chunk (B, {self.config.chunk_size}, "
+                f"D) of the preprocessor's normalizer_processor (build it with make_salt_minivla_pre_post_processors)"
+            )
+        action = batch[ACTION]
+        with torch.autocast(device_type=action.device.type, enabled=False):
+            return encode_actions(
+                self.action_tokenizer, action, self.action_tokenizer.max_tokens_per_chunk, batch
+            )
+
+    @torch.no_grad()
+    def teacher_forced_ids(self, batch: dict[str, Tensor]) -> tuple[Tensor, Tensor, Tensor]:
+        """``(predicted, targets, mask)``, each (B, L): the argmax of every teacher-forced position (evaluation)."""
+        self.eval()
+        targets, mask = self.action_targets(batch)
+        with self.model.autocast():
+            logits = self.model.teacher_forced_logits(batch, targets, mask)  # (B, L, K)
+        return logits.argmax(-1), targets, mask
+
+    @torch.no_grad()
+    def generate_action_ids(self, batch: dict[str, Tensor]) -> tuple[Tensor, Tensor]:
+        """The network's greedy, constrained ids (B, L) and mask (B, L); records ``last_decode_steps``."""
+        self.eval()
+        with self.model.autocast():
+            ids, mask = self.model.generate(batch)
+        self.last_decode_steps = ids.shape[1]
+        return ids, mask
 
     def _handle_invalid(self, valid: Tensor) -> None:
         bad = int((~valid).sum())
@@ -488,14 +523,8 @@ class SaltMinivlaPolicy(PreTrainedPolicy):
 
     # ------------------------------------------------------------------------------------ analysis
     def action_token_input_embeddings(self) -> Tensor:
-        """The LM input embeddings of the action tokens, (num_blocks, K, H_lm) float32 on CPU (the ``E_in`` probe).
-
-        Row ``[g, k]`` embeds tokenizer id ``k`` of block ``g`` (residual group ``g`` for VQ / SALT with
-        per-group ids; a single block otherwise).
-        """
-        vocab = self.action_vocab
-        weight = self.lm.get_input_embeddings().weight[vocab.start : vocab.end]
-        return weight.detach().float().cpu().view(vocab.num_blocks, vocab.k, -1).clone()
+        """The network's action-token input embeddings (:meth:`SaltMinivla.action_token_input_embeddings`)."""
+        return self.model.action_token_input_embeddings()
 
     # ------------------------------------------------------------------------------------ loading
     @classmethod
@@ -542,9 +571,30 @@ class SaltMinivlaPolicy(PreTrainedPolicy):
 
     @classmethod
     def _load_as_safetensor(cls, model, model_file: str, map_location: str, strict: bool):
-        """Load every weight strictly: a missing or unexpected key is an error, not a log line."""
-        load_model(model, model_file, strict=True, device=resolve_safetensors_device(map_location))
+        """Load every weight strictly: a missing or unexpected key is an error, not a log line.
+
+        A checkpoint saved before the policy / network split (its network weights at the top level:
+        ``lm.*``, ``vision.*``, ...) is read with those keys moved under ``model.``.
+        """
+        device = resolve_safetensors_device(map_location)
+        state = load_file(model_file, device=device)
+        state = {_current_key(k): v for k, v in state.items()}
+        missing, unexpected = model.load_state_dict(state, strict=False)
+        # Tied weights (the LM head sharing the input embedding) are saved once, as safetensors' save_model does.
+        params = model.state_dict()
+        saved = {params[k].data_ptr() for k in state if k in params}
+        missing = [k for k in missing if params[k].data_ptr() not in saved]
+        if missing or unexpected:
+            raise RuntimeError(
+                f"Error(s) in loading state_dict for {cls.__name__} from {model_file}: missing keys {missing}, "
+                f"unexpected keys {unexpected}"
+            )
         return model
+
+
+def _current_key(key: str) -> str:
+    """A state-dict key of any saved version -> today's (pre-split network keys move under ``model.``)."""
+    return MODEL_PREFIX + key if key.startswith(LEGACY_NETWORK_PREFIXES) else key
 
 
 def _positions(attn: Tensor) -> Tensor:

@@ -2,18 +2,19 @@
 
     preprocessor:  rename_observations_processor -> to_batch_processor
                    -> normalizer_processor      (action: QUANTILES with the *tokenizer's* q01 / q99)
-                   -> salt_action_tokenizer     (normalized chunk -> action.tokens / action.token_mask)
                    -> salt_minivla_prompt       (task -> prompt template -> LM token ids, left-padded)
                    -> device_processor
     postprocessor: unnormalizer_processor (the same tokenizer statistics) -> device_processor (cpu)
 
-Actions are normalized exactly once, by LeRobot's normalizer fed with the tokenizer's statistics, and
-unnormalized with the same statistics, so the policy's decoded chunk comes back in dataset units. Both
-pipelines are saved with the policy and reloaded from JSON by ``lerobot-train --resume``, fine-tuning and
-``lerobot-eval``, which override the four default steps by name (device, normalizer, rename, unnormalizer).
-Every step of ours is self-contained: the action-tokenizer step stores the tokenizer's config and weights,
-the prompt step the LM tokenizer's ``tokenizer.json`` (as bytes), so neither needs the tokenizer directory or
-the hub once saved.
+A factory composing LeRobot's default steps with one of ours, as ``policies/act/processor_act.py``. Actions
+are normalized exactly once, by LeRobot's normalizer fed with the tokenizer's statistics, and unnormalized with
+the same statistics, so the policy's decoded chunk comes back in dataset units. The tokenizer itself belongs
+to the policy, which encodes its training targets from the normalized chunk: the pipelines hold only its
+statistics (pipelines saved before, with a ``salt_action_tokenizer`` step, still load; the policy ignores the
+ids that step adds). Both pipelines are saved with the policy and reloaded from JSON by ``lerobot-train
+--resume``, fine-tuning and ``lerobot-eval``, which override the four default steps by name (device,
+normalizer, rename, unnormalizer). The prompt step stores the LM tokenizer's ``tokenizer.json`` (as bytes), so
+it needs neither the LM directory nor the hub once saved.
 
 Axis letters: B batch, L_p prompt tokens.
 """
@@ -46,8 +47,7 @@ from lerobot_salt.policies.salt_minivla.modeling_salt_minivla import (
     check_tokenizer_fits,
     load_action_tokenizer,
 )
-from lerobot_salt.tokenizers.processor import (
-    SaltActionTokenizerProcessorStep,
+from lerobot_salt.tokenizers.processor import (  # (also registers salt_action_tokenizer for old pipelines)
     check_normalizer_stats,
     tokenizer_dataset_stats,
 )
@@ -209,7 +209,8 @@ def make_salt_minivla_pre_post_processors(
     """The policy's pipelines; LeRobot finds this function by name (``make_<type>_pre_post_processors``).
 
     Args:
-        config: the policy config; ``config.action_tokenizer`` names the tokenizer to load.
+        config: the policy config; ``config.action_tokenizer`` names the tokenizer whose statistics normalize
+            the action (the only thing the pipelines take from it: the policy owns the tokenizer).
         dataset_stats: the dataset's statistics (``dataset.meta.stats``); the action entry is replaced by the
             tokenizer's q01 / q99.
 
@@ -222,20 +223,11 @@ def make_salt_minivla_pre_post_processors(
         )
     tokenizer = load_action_tokenizer(config.action_tokenizer)
     check_tokenizer_fits(tokenizer, config)
-    if (
-        config.action_tokenizer_config is not None
-        and tokenizer.config_dict() != config.action_tokenizer_config
-    ):
-        raise ValueError(
-            f"the tokenizer at {config.action_tokenizer!r} differs from the policy's ({config.action_tokenizer_config})"
-        )
-    stats = tokenizer_dataset_stats(tokenizer, dataset_stats)
-    steps = make_default_policy_processor_steps(config, stats)
+    steps = make_default_policy_processor_steps(config, tokenizer_dataset_stats(tokenizer, dataset_stats))
     input_steps: list[ProcessorStep] = [
         steps.rename_observations,
         steps.add_batch_dim,
         steps.normalize,
-        SaltActionTokenizerProcessorStep(tokenizer=tokenizer),
         SaltMinivlaPromptProcessorStep(
             lm_tokenizer=config.lm_backbone,
             prompt_template=config.prompt_template,
@@ -277,8 +269,8 @@ def validate_salt_minivla_processors(
 ) -> None:
     """Raise unless the pipelines hold every step the policy needs, with the policy's tokenizer statistics.
 
-    Checks the normalizer, the action-tokenizer step (same tokenizer config and weights as the policy's
-    frozen copy), the prompt step and the unnormalizer, whose action q01 / q99 must equal the tokenizer's.
+    Checks the normalizer, the prompt step and the unnormalizer, whose action q01 / q99 must equal those of
+    the policy's tokenizer.
     """
     tok = policy.action_tokenizer
 
@@ -290,15 +282,9 @@ def validate_salt_minivla_processors(
         return found[0]
 
     normalizer = find(preprocessor, NormalizerProcessorStep, "normalizer_processor")
-    action_step = find(preprocessor, SaltActionTokenizerProcessorStep, "salt_action_tokenizer")
     find(preprocessor, SaltMinivlaPromptProcessorStep, "salt_minivla_prompt")
     unnormalizer = find(postprocessor, UnnormalizerProcessorStep, "unnormalizer_processor")
     check_normalizer_stats(tok, normalizer.stats)
     check_normalizer_stats(tok, unnormalizer.stats)
-    if action_step.tokenizer_config != tok.config_dict():
-        raise ValueError("the preprocessor's action tokenizer config differs from the policy's")
-    ours, theirs = tok.state_dict(), action_step.tokenizer.state_dict()
-    if set(ours) != set(theirs) or any(not torch.equal(ours[k].cpu(), theirs[k].cpu()) for k in ours):
-        raise ValueError("the preprocessor's action tokenizer weights differ from the policy's frozen copy")
     if ACTION not in (getattr(unnormalizer, "features", None) or {}):
         raise ValueError("the unnormalizer does not unnormalize the action feature")
