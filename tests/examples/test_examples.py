@@ -191,19 +191,19 @@ def test_swap_example_keeps_every_tokenizer_independent_weight(saved_bin_policy,
         out["copied"]
     )
     assert rest == set(out["text_rows"]) and rest and all("embed" in k or "lm_head" in k for k in rest)
-    assert any(k.startswith("vision.") for k in out["copied"]) and any(
-        k.startswith("projector.") for k in out["copied"]
+    assert any(k.startswith("model.vision.") for k in out["copied"]) and any(
+        k.startswith("model.projector.") for k in out["copied"]
     )
-    start = old.action_vocab.start
+    start = old.model.action_vocab.start
     for key in out["text_rows"]:
         assert torch.equal(new_state[key][:start], old_state[key][:start])
         assert new_state[key].shape[0] == start + 7 * 16  # one block of 16 codes per residual group
-    # The saved directory is a loadable policy whose preprocessor encodes with the new tokenizer.
+    # The saved directory is a loadable policy whose targets are the new tokenizer's encoding.
     loaded = SaltMinivlaPolicy.from_pretrained(out_dir)
     pre, post = load_salt_minivla_processors(out_dir, device="cpu")
     batch = pre(fixed_batch(s["dataset"]))
     expected = vq.encode(vq.normalize(fixed_batch(s["dataset"])["action"])).ids
-    assert torch.equal(batch["action.tokens"], expected)
+    assert torch.equal(loaded.action_targets(batch)[0], expected)
     loaded.eval()
     chunk = loaded.predict_action_chunk(batch)
     assert chunk.shape == (4, 8, 7) and bool(torch.isfinite(chunk).all())
