@@ -111,8 +111,7 @@ def run_mode(args) -> dict:
     from lerobot_salt.tokenizers import compute_action_stats
     from lerobot_salt.tokenizers.alignment import AlignConfig, SaltConfig, SaltObjective
     from lerobot_salt.tokenizers.chunking import collate_episodes
-    from lerobot_salt.tokenizers.training import ReconstructionObjective
-    from lerobot_salt.tokenizers.vqvae import VQVAETokenizer
+    from lerobot_salt.tokenizers.vqvae import ReconstructionObjective, VQVAETokenizer
 
     torch.set_num_threads(args.threads)
     device = torch.device(args.device)
