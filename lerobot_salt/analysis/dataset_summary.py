@@ -1,7 +1,8 @@
 """The summary of any LeRobotDataset v3.0 with 7-D state/action and verb labels: numbers and plots.
 
 :func:`summarize` (counts, lengths, per-verb :func:`motion_features`), :func:`plot_summary` (PNGs),
-:func:`write_summary` (both, into a folder) and :func:`format_summary` (log lines). They read the dataset
+:func:`write_summary` (both, into a folder; :func:`update_summary` only when the dataset is newer) and
+:func:`format_summary` (log lines). They read the dataset
 through :mod:`lerobot_salt.data.reading` and its ``meta/verb_labels.json`` (ground truth or parsed labels,
 :class:`lerobot_salt.data.verbs.VerbLabels`), so they work on the synthetic set, a converted BridgeV2 or a
 collected SimplerEnv dataset alike. (Before, this lived in the synthetic writer, ``data/synthetic_io.py``;
@@ -12,6 +13,7 @@ from __future__ import annotations
 
 import io
 import json
+import logging
 import os
 from collections import Counter
 from pathlib import Path
@@ -25,6 +27,8 @@ from lerobot_salt.data.schema import ACTION_KEY, IMAGE_KEY, STATE_KEY
 from lerobot_salt.data.synthetic_io import SYNTHETIC_FILE
 from lerobot_salt.data.synthetic_motion import MOTION_ONLY_GROUPS, unit_vector
 from lerobot_salt.data.verbs import VerbLabels
+
+logger = logging.getLogger(__name__)
 
 # EE heights below this count as "at the table" (contact phase) in motion_features.
 LOW_Z = 0.06
@@ -227,3 +231,20 @@ def format_summary(summary: dict) -> str:
             f"{m['lateral_reversals']:10.1f} {m['roll_range']:9.2f} {m['yaw_range']:8.2f} {m['length']:7.1f}"
         )
     return "\n".join(lines)
+
+
+def update_summary(root: str | os.PathLike, out_dir: str | os.PathLike) -> tuple[Path, bool]:
+    """:func:`write_summary` unless ``out_dir/summary.json`` is newer than the dataset's ``meta/info.json``.
+
+    The summary is logged (:func:`format_summary`) either way.
+
+    Returns:
+        ``(out_dir, skipped)``.
+    """
+    out_dir = Path(out_dir)
+    path = out_dir / "summary.json"
+    if path.is_file() and path.stat().st_mtime >= (Path(root) / "meta" / "info.json").stat().st_mtime:
+        logger.info("%s exists, skipped\n%s", path, format_summary(json.loads(path.read_text())))
+        return out_dir, True
+    logger.info("Dataset summary\n%s", format_summary(write_summary(root, out_dir)))
+    return out_dir, False

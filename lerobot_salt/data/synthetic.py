@@ -87,7 +87,7 @@ __all__ = [
     "SYNTHETIC_FILE", "VERB_CLASSES", "VERB_KIND", "VERB_WEIGHTS", "VOCABULARY", "SyntheticConfig",
     "dataset_features", "episode_rng", "episode_verbs", "format_summary", "generate_episode",
     "generator_config", "instruction_corpus", "make_dataset", "make_instruction", "motion_features", "plan_episode",
-    "plot_summary", "render_frames", "sample_scene", "summarize", "verb_counts", "write_summary",
+    "ensure_dataset", "plot_summary", "render_frames", "sample_scene", "summarize", "verb_counts", "write_summary",
 ]  # fmt: skip
 
 logger = logging.getLogger(__name__)
@@ -541,3 +541,30 @@ def make_dataset(
             time.perf_counter() - start,
         )  # fmt: skip
     return root
+
+
+def ensure_dataset(
+    cfg: SyntheticConfig, root: str | os.PathLike, repo_id: str = "local/synthetic_bridge"
+) -> tuple[Path, bool]:
+    """:func:`make_dataset` unless ``root`` already holds a dataset generated with the same config.
+
+    Returns:
+        ``(root, skipped)``.
+
+    Raises:
+        FileExistsError: ``root`` holds a dataset generated with other settings (named); it is never reused
+            or deleted.
+    """
+    root = Path(root)
+    if (root / SYNTHETIC_FILE).is_file():
+        made_with = json.loads((root / SYNTHETIC_FILE).read_text())["config"]
+        wanted = json.loads(json.dumps(generator_config(cfg)))
+        if made_with != wanted:
+            changed = ", ".join(f"{k}: {made_with.get(k)!r}" for k in wanted if made_with.get(k) != wanted[k])
+            raise FileExistsError(
+                f"{root} was generated with other settings ({changed}); choose another --output_dir, "
+                f"or delete {root} to regenerate it"
+            )
+        logger.info("%s exists with the same config, skipped", root)
+        return root, True
+    return make_dataset(cfg, root, repo_id), False

@@ -361,3 +361,26 @@ def build_instruction_lm(
         tokenizer.save_pretrained(tmp)
         (tmp / BUILD_INFO_NAME).write_text(json.dumps(info, indent=2))
     return out
+
+
+def ensure_instruction_lm(
+    dataset_root: str | Path, out_dir: str | Path, cfg: LMPretrainConfig | None = None
+) -> tuple[Path, bool]:
+    """:func:`build_instruction_lm` on a dataset's instructions (one per episode), unless ``out_dir`` holds a build.
+
+    Returns:
+        ``(out_dir, skipped)``.
+    """
+    from lerobot_salt.data.reading import episode_instructions
+
+    out = Path(out_dir)
+    if (out / BUILD_INFO_NAME).is_file():
+        logging.info("%s exists, skipped", out)
+        return out, True
+    instructions = episode_instructions(dataset_root)
+    texts = [instructions[i] for i in sorted(instructions)]
+    logging.info("building the instruction LM from %d episodes (%d unique)", len(texts), len(set(texts)))
+    build_instruction_lm(texts, out, cfg)
+    info = json.loads((out / BUILD_INFO_NAME).read_text())
+    logging.info("instruction LM: final loss %.3f nats/token -> %s", info["final_loss"], out)
+    return out, False

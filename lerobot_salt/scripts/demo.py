@@ -9,22 +9,24 @@ A tiny run, or only some stages (a stage whose output exists is skipped, so a re
     lerobot-salt-demo --output_dir=outputs/demo_tiny --dataset.num_episodes=40 --dataset.image_size=32
     lerobot-salt-demo --output_dir=outputs/demo --stages=[dataset,dataset_summary]
 
-Stages, in order (``STAGES``; each takes the config and returns its output path):
+Stages, in order (``STAGES``; each takes the config and returns ``(output path, skipped)``, ``skipped`` when
+it found its output and did nothing). Each is a few lines here over the library call it exercises:
 
-1. ``dataset``: the synthetic BridgeV2-like LeRobotDataset (``lerobot_salt.data.synthetic``) in
+1. ``dataset``: the synthetic BridgeV2-like LeRobotDataset (``lerobot_salt.data.synthetic.ensure_dataset``) in
    ``output_dir/dataset`` (``--dataset.*`` are the generator's options);
 2. ``dataset_summary``: episodes, lengths, verb counts and motion features per verb, logged and written to
-   ``output_dir/dataset_summary/`` (``summary.json`` + PNGs);
+   ``output_dir/dataset_summary/`` (``summary.json`` + PNGs; ``lerobot_salt.analysis.dataset_summary``);
 3. ``instruction_lm``: a small Qwen2 pretrained on the dataset's instructions with informative contexts, so
-   that, frozen, it reads a soft prefix (:func:`lerobot_salt.lm.builder.build_instruction_lm`, the
+   that, frozen, it reads a soft prefix (:func:`lerobot_salt.lm.builder.ensure_instruction_lm`, the
    ``lerobot-salt-build-lm`` builder) in ``output_dir/backbones/lm`` (``--lm.*``);
 4. ``tokenizers``: Bin, FAST (rate-matched to ~7 tokens per chunk), a residual VQ-VAE and SALT (the same
    VQ-VAE architecture, capacity, steps and seed, plus the alignment loss through the stage-3 LM), each
-   through the tokenizer CLI's :func:`lerobot_salt.tokenizers.training.run` into
+   through the tokenizer CLI's :func:`lerobot_salt.tokenizers.training.run_unless_done` into
    ``output_dir/tokenizers/<name>/`` (``tokenizer/``, ``metrics.json``; ``--tokenizers.*``);
 5. ``compare``: tokens per chunk, bits per timestep and held-out reconstruction L1 (from each
    ``metrics.json``) beside the verb probe's macro-F1, accuracy and MI on the token ids
-   (:mod:`lerobot_salt.analysis.probes`, ``lerobot-salt-probe``'s protocol, on ``meta/verb_labels.json``),
+   (:func:`lerobot_salt.analysis.compare.compare_tokenizers`; ``lerobot-salt-probe``'s protocol, on
+   ``meta/verb_labels.json``),
    logged as a table and written to ``output_dir/compare/compare.{json,md}`` (``--probe.*``);
 6. ``policy``: builds tiny vision towers (:func:`build_tiny_vision_towers`) in ``output_dir/backbones``,
    trains a small ``salt_minivla`` on the train episodes with the SALT tokenizer and the stage-3 LM through
@@ -51,7 +53,7 @@ import subprocess
 import sys
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -59,30 +61,32 @@ import torch
 from lerobot.configs import parser
 from lerobot.utils.utils import init_logging
 
-from lerobot_salt.analysis.dataset_summary import format_summary, write_summary
-from lerobot_salt.analysis.probes import ProbeConfig, load_labeled_episodes, probe_tokenizer
-from lerobot_salt.atomic import atomic_write_json, atomic_write_text
+from lerobot_salt.analysis.compare import COMPARE_COLUMNS, PROBE_FIELDS, compare_tokenizers, format_comparison
+from lerobot_salt.analysis.dataset_summary import update_summary
+from lerobot_salt.analysis.probes import ProbeConfig
+from lerobot_salt.atomic import atomic_write_json
 from lerobot_salt.data.reading import episode_instructions, split_episodes
-from lerobot_salt.data.synthetic import SYNTHETIC_FILE, SyntheticConfig, generator_config, make_dataset
+from lerobot_salt.data.synthetic import SyntheticConfig, ensure_dataset
 from lerobot_salt.data.verbs import LABELS_FILE
-from lerobot_salt.lm.builder import BUILD_INFO_NAME, LMPretrainConfig, build_instruction_lm
+from lerobot_salt.lm.builder import BUILD_INFO_NAME, LMPretrainConfig, ensure_instruction_lm
 from lerobot_salt.policies.salt_minivla.backbones import build_tiny_vision_towers
 from lerobot_salt.threads import configure_threads
-from lerobot_salt.tokenizers import ActionTokenizer, BinConfig, FastConfig, VQVAEConfig
+from lerobot_salt.tokenizers import BinConfig, FastConfig, VQVAEConfig
 from lerobot_salt.tokenizers.alignment import AlignConfig, SaltConfig
-from lerobot_salt.tokenizers.training import TOKENIZER_DIR, TokenizerDatasetConfig, TrainTokenizerConfig, run
+from lerobot_salt.tokenizers.training import (
+    METRICS_FILE,
+    TOKENIZER_DIR,
+    TokenizerDatasetConfig,
+    TrainTokenizerConfig,
+    run_unless_done,
+)
+
+__all__ = ["COMPARE_COLUMNS", "PROBE_FIELDS", "STAGES", "DemoConfig", "format_comparison", "run_stages"]
 
 logger = logging.getLogger(__name__)
 
-# Stages of the current run_stages call that found their output and did nothing (their recorded time stays).
-_SKIPPED: set[str] = set()
-
-
-def _skip(stage: str, message: str, *args: Any) -> None:
-    """Log that ``stage`` found its output and is skipped (``run_stages`` keeps its earlier wall time)."""
-    _SKIPPED.add(stage)
-    logger.info(f"stage {stage}: {message}", *args)
-
+# A stage returns (its output path, whether it found that output and did nothing).
+StageResult = tuple[Path, bool]
 
 TOKENIZERS = ("bin", "fast", "vqvae", "salt")
 
@@ -143,8 +147,7 @@ class DemoPolicyConfig:
     # Frames per evaluation forward pass.
     eval_batch_size: int = 16
     seed: int = 0
-    # lerobot-train's DataLoader workers. With 0, loading took 0.33-0.49 s of a 0.7-1.0 s step on 2 loaded
-    # cores; with 1, 0.02-0.05 s.
+    # lerobot-train's DataLoader workers (1: frames load beside the training step, not inside it).
     num_workers: int = 1
 
 
@@ -167,8 +170,8 @@ class DemoConfig:
     # The verb probe (stage `compare`; lerobot-salt-probe's protocol with fewer epochs); classes with fewer than
     # num_folds episodes are dropped.
     probe: ProbeConfig = field(default_factory=_demo_probe)
-    # Tokenizers the probe reads (the others get rate and L1 only). Bin's 56 tokens per chunk make its probe
-    # ~30x slower than the 7-token ones (attention over 8x longer sequences): add `bin` to include it.
+    # Tokenizers the probe reads (the others get rate and L1 only). Bin's 56 tokens per chunk (8x longer
+    # sequences than the 7-token ones) make its probe much slower: add `bin` to include it.
     probe_tokenizers: list[str] = field(default_factory=lambda: ["fast", "vqvae", "salt"])
     # The policy (stage `policy`).
     policy: DemoPolicyConfig = field(default_factory=DemoPolicyConfig)
@@ -195,38 +198,15 @@ def dataset_dir(cfg: DemoConfig) -> Path:
     return cfg.output_dir / "dataset"
 
 
-def stage_dataset(cfg: DemoConfig) -> Path:
+def stage_dataset(cfg: DemoConfig) -> StageResult:
     """Generate the synthetic dataset, unless one made with the same generator config is there."""
-    root = dataset_dir(cfg)
-    if (root / SYNTHETIC_FILE).is_file():
-        made_with = json.loads((root / SYNTHETIC_FILE).read_text())["config"]
-        wanted = json.loads(json.dumps(generator_config(cfg.dataset)))
-        if made_with != wanted:
-            changed = ", ".join(f"{k}: {made_with.get(k)!r}" for k in wanted if made_with.get(k) != wanted[k])
-            raise FileExistsError(
-                f"{root} was generated with other settings ({changed}); choose another --output_dir, "
-                f"or delete {root} to regenerate it"
-            )
-        _skip("dataset", "%s exists with the same config, skipped", root)
-        return root
-    return make_dataset(cfg.dataset, root, cfg.repo_id)
+    return ensure_dataset(cfg.dataset, dataset_dir(cfg), cfg.repo_id)
 
 
-def stage_dataset_summary(cfg: DemoConfig) -> Path:
+def stage_dataset_summary(cfg: DemoConfig) -> StageResult:
     """Log and plot the dataset summary into ``output_dir/dataset_summary``."""
-    out = cfg.output_dir / "dataset_summary"
-    path = out / "summary.json"
-    info = dataset_dir(cfg) / "meta" / "info.json"
-    if not info.is_file():
-        raise FileNotFoundError(
-            f"{info} not found: run stage `dataset` first (--stages=[dataset,dataset_summary])"
-        )
-    dataset_made = info.stat().st_mtime
-    if path.is_file() and path.stat().st_mtime >= dataset_made:
-        _skip("dataset_summary", "%s exists, skipped\n%s", path, format_summary(json.loads(path.read_text())))
-        return out
-    logger.info("Dataset summary\n%s", format_summary(write_summary(dataset_dir(cfg), out)))
-    return out
+    _need(dataset_dir(cfg) / "meta" / "info.json", "dataset")
+    return update_summary(dataset_dir(cfg), cfg.output_dir / "dataset_summary")
 
 
 def _need(path: Path, stage: str) -> Path:
@@ -253,19 +233,9 @@ def heldout_split(cfg: DemoConfig) -> tuple[list[int], list[int]]:
 
 
 # ------------------------------------------------------------------------------------------------ instruction LM
-def stage_instruction_lm(cfg: DemoConfig) -> Path:
+def stage_instruction_lm(cfg: DemoConfig) -> StageResult:
     """Pretrain the small instruction LM on the dataset's task strings (``lerobot-salt-build-lm``'s builder)."""
-    out = lm_dir(cfg)
-    if (out / BUILD_INFO_NAME).is_file():
-        _skip("instruction_lm", "%s exists, skipped", out)
-        return out
-    instructions = episode_instructions(_need(dataset_dir(cfg) / "meta", "dataset").parent)
-    texts = [instructions[i] for i in sorted(instructions)]
-    logger.info("building the instruction LM from %d episodes (%d unique)", len(texts), len(set(texts)))
-    build_instruction_lm(texts, out, cfg.lm)
-    info = json.loads((out / BUILD_INFO_NAME).read_text())
-    logger.info("instruction LM: final loss %.3f nats/token -> %s", info["final_loss"], out)
-    return out
+    return ensure_instruction_lm(_need(dataset_dir(cfg) / "meta", "dataset").parent, lm_dir(cfg), cfg.lm)
 
 
 # ------------------------------------------------------------------------------------------------ tokenizers
@@ -312,105 +282,33 @@ def tokenizer_configs(cfg: DemoConfig) -> dict[str, TrainTokenizerConfig]:
     }
 
 
-def stage_tokenizers(cfg: DemoConfig) -> Path:
+def stage_tokenizers(cfg: DemoConfig) -> StageResult:
     """Fit Bin and FAST, train VQ-VAE and SALT, with the tokenizer CLI's ``run`` (a finished one is skipped)."""
     _need(dataset_dir(cfg) / "meta" / "info.json", "dataset")
     _need(lm_dir(cfg) / BUILD_INFO_NAME, "instruction_lm")
-    trained = 0
+    skipped = []
     for name, train_cfg in tokenizer_configs(cfg).items():
-        out = tokenizer_run_dir(cfg, name)
-        if (out / "metrics.json").is_file():
-            logger.info("stage tokenizers: %s exists, skipped", out / "metrics.json")
-            continue
-        trained += 1
-        train_cfg.resume = (out / "checkpoints" / "last").exists()  # an interrupted run continues
         start = time.perf_counter()
-        metrics = run(train_cfg)
-        logger.info(
-            "tokenizer %s: %.2f tokens/chunk, held-out L1 %.4f (%.1f s)",
-            name, metrics["tokens_per_chunk"], metrics["heldout"]["l1"], time.perf_counter() - start,
-        )  # fmt: skip
-    if not trained:
-        _SKIPPED.add("tokenizers")
-    return cfg.output_dir / "tokenizers"
+        metrics, done = run_unless_done(train_cfg)
+        skipped.append(done)
+        if not done:
+            logger.info(
+                "tokenizer %s: %.2f tokens/chunk, held-out L1 %.4f (%.1f s)",
+                name, metrics["tokens_per_chunk"], metrics["heldout"]["l1"], time.perf_counter() - start,
+            )  # fmt: skip
+    return cfg.output_dir / "tokenizers", all(skipped)
 
 
 # ------------------------------------------------------------------------------------------------ compare
-COMPARE_COLUMNS = (
-    ("tokenizer", "tokenizer", "{}"),
-    ("tokens_per_chunk", "tokens/chunk", "{:.2f}"),
-    ("bits_per_timestep", "bits/step", "{:.1f}"),
-    ("heldout_l1", "held-out L1", "{:.4f}"),
-    ("probe_macro_f1", "verb macro-F1", "{:.3f}"),
-    ("probe_accuracy", "verb acc", "{:.3f}"),
-    ("probe_mi_bits", "MI (bits)", "{:.3f}"),
-)
-
-
-# The probe's fields of a comparison row -> the ProbeResult attribute each holds (None when not probed).
-PROBE_FIELDS = {
-    "probe_macro_f1": "macro_f1", "probe_macro_f1_se": "macro_f1_se", "probe_accuracy": "accuracy",
-    "probe_accuracy_se": "accuracy_se", "probe_mi_bits": "mutual_information_bits",
-    "probe_mi_bits_se": "mutual_information_bits_se", "probe_label_entropy_bits": "label_entropy_bits",
-}  # fmt: skip
-
-
-def format_comparison(rows: list[dict[str, Any]]) -> str:
-    """The comparison as a Markdown table (one row per tokenizer)."""
-    lines = [
-        "| " + " | ".join(head for _, head, _ in COMPARE_COLUMNS) + " |",
-        "|" + "|".join("---" for _ in COMPARE_COLUMNS) + "|",
-    ]
-    for row in rows:
-        cells = ("-" if row[key] is None else fmt.format(row[key]) for key, _, fmt in COMPARE_COLUMNS)
-        lines.append("| " + " | ".join(cells) + " |")
-    return "\n".join(lines)
-
-
-def stage_compare(cfg: DemoConfig) -> Path:
+def stage_compare(cfg: DemoConfig) -> StageResult:
     """Rate, held-out reconstruction and the verb probe of every tokenizer -> ``compare.json`` + ``compare.md``."""
-    out = cfg.output_dir / "compare"
-    metrics_files = [_need(tokenizer_run_dir(cfg, n) / "metrics.json", "tokenizers") for n in TOKENIZERS]
-    path = out / "compare.json"
-    if path.is_file() and path.stat().st_mtime >= max(m.stat().st_mtime for m in metrics_files):
-        _skip("compare", "%s exists, skipped\n%s", path, (out / "compare.md").read_text())
-        return out
-    root = dataset_dir(cfg)
-    _need(root / LABELS_FILE, "dataset")
-    episodes, labels, classes = load_labeled_episodes(
-        cfg.repo_id, str(root), min_class_count=cfg.probe.num_folds
+    runs = {name: tokenizer_run_dir(cfg, name) for name in TOKENIZERS}
+    for run_dir in runs.values():
+        _need(run_dir / METRICS_FILE, "tokenizers")
+    _need(dataset_dir(cfg) / LABELS_FILE, "dataset")
+    return compare_tokenizers(
+        runs, cfg.repo_id, dataset_dir(cfg), cfg.probe, cfg.probe_tokenizers, cfg.output_dir / "compare"
     )
-    logger.info("verb probe on %d labelled episodes, %d classes", len(episodes), len(classes))
-    rows = []
-    for name, metrics_path in zip(TOKENIZERS, metrics_files, strict=True):
-        metrics = json.loads(metrics_path.read_text())
-        row = {
-            "tokenizer": name,
-            "tokens_per_chunk": metrics["heldout"]["tokens_per_chunk"],  # held-out mean
-            "tokens_per_chunk_fit": metrics["tokens_per_chunk"],  # the tokenizer's own (train) rate
-            "bits_per_timestep": metrics["bits_per_timestep"],
-            "heldout_l1": metrics["heldout"]["l1"],
-            **dict.fromkeys(PROBE_FIELDS),
-        }
-        if name in cfg.probe_tokenizers:
-            tokenizer = ActionTokenizer.from_pretrained(str(tokenizer_run_dir(cfg, name) / TOKENIZER_DIR))
-            result = probe_tokenizer(tokenizer, episodes, labels, classes, cfg.probe)
-            row.update({key: getattr(result, attr) for key, attr in PROBE_FIELDS.items()})
-        rows.append(row)
-    table = format_comparison(rows)
-    payload = {
-        "dataset": str(root),
-        "probe": {"episodes": len(episodes), "classes": classes, "config": asdict(cfg.probe)},
-        "tokenizers": rows,
-    }
-    atomic_write_text(out / "compare.md", table + "\n")
-    atomic_write_json(path, payload)
-    logger.info(
-        "Tokenizer comparison (held-out L1 in normalized units; %s-preset probe over all labelled episodes)\n%s",
-        cfg.probe.preset,
-        table,
-    )
-    return out
 
 
 # ------------------------------------------------------------------------------------------------ policy
@@ -484,13 +382,13 @@ def evaluate_checkpoint(cfg: DemoConfig, checkpoint: Path, episodes: list[int]) 
     )
 
 
-def stage_policy(cfg: DemoConfig) -> Path:
+def stage_policy(cfg: DemoConfig) -> StageResult:
     """Train a small salt_minivla with ``lerobot-train`` on the SALT tokenizer, then score held-out episodes."""
     out = cfg.output_dir / "policy"
     report_path = out / "report.json"
     if report_path.is_file():
-        _skip("policy", "%s exists, skipped\n%s", report_path, report_path.read_text())
-        return out
+        logger.info("%s exists, skipped\n%s", report_path, report_path.read_text())
+        return out, True
     _need(tokenizer_run_dir(cfg, "salt") / TOKENIZER_DIR, "tokenizers")
     _need(lm_dir(cfg) / BUILD_INFO_NAME, "instruction_lm")
     train_eps, heldout = heldout_split(cfg)
@@ -521,11 +419,11 @@ def stage_policy(cfg: DemoConfig) -> Path:
         "policy on %d held-out frames (%d episodes): token accuracy %.3f, action L1 %.4f vs predict-the-mean %.4f",
         scores["frames"], len(heldout), scores["token_accuracy"], scores["action_l1"], scores["baseline_l1"],
     )  # fmt: skip
-    return out
+    return out, False
 
 
 # Pipeline order. A stage is skipped when its output exists, so an interrupted demo resumes.
-STAGES: dict[str, Callable[[DemoConfig], Path]] = {
+STAGES: dict[str, Callable[[DemoConfig], StageResult]] = {
     "dataset": stage_dataset,
     "dataset_summary": stage_dataset_summary,
     "instruction_lm": stage_instruction_lm,
@@ -545,15 +443,14 @@ def run_stages(cfg: DemoConfig) -> dict[str, Path]:
     selected = [name for name in STAGES if not cfg.stages or name in cfg.stages]
     timings_path = cfg.output_dir / "timings.json"
     outputs = {}
-    _SKIPPED.clear()
     for name in selected:
         start = time.perf_counter()
         logger.info("=== stage %s ===", name)
-        outputs[name] = STAGES[name](cfg)
+        outputs[name], skipped = STAGES[name](cfg)
         seconds = time.perf_counter() - start
         logger.info("stage %s: %s (%.1f s)", name, outputs[name], seconds)
         timings = json.loads(timings_path.read_text()) if timings_path.is_file() else {}
-        if name in _SKIPPED and name in timings:
+        if skipped and name in timings:
             continue
         timings.pop("total", None)
         timings[name] = round(seconds, 2)
