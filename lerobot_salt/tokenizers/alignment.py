@@ -139,6 +139,8 @@ class SaltConfig(VQVAEConfig):
     with the same flags differ only by ``lambda * L_align``.
     """
 
+    display_name = "SALT"
+
     # Latent / code width = the LM's hidden size (Qwen2.5-0.5B: 896).
     latent_dim: int = 896
     # EMA codebooks, like the VQ-VAE: L_align reaches the encoder (straight-through) and the codes follow it.

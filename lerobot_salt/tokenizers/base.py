@@ -214,6 +214,8 @@ class TokenizerConfig(draccus.ChoiceRegistry):
     # The ActionTokenizer subclass this config builds; linked by that subclass's `config_class`. (builtins:
     # inside this class `type` is the property below, and draccus evaluates these annotations.)
     tokenizer_class: ClassVar[builtins.type[ActionTokenizer]]
+    # How model cards and reports name the family (None: its type name).
+    display_name: ClassVar[str | None] = None
 
     # Chunk length T in steps (the paper: 8 steps at 5 Hz).
     chunk_size: int = 8

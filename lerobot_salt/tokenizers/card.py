@@ -16,7 +16,7 @@ from typing import Any
 
 from huggingface_hub import ModelCard, ModelCardData
 
-from lerobot_salt.tokenizers.base import looks_like_local_path
+from lerobot_salt.tokenizers.base import TokenizerConfig, looks_like_local_path
 
 LICENSE = "apache-2.0"
 LIBRARY_NAME = "lerobot"
@@ -130,8 +130,7 @@ def tokenizer_card(
     return ModelCard.from_template(
         data,
         template_str=TEMPLATE,
-        title=f"{family.upper() if family in ('salt', 'fast') else family} action tokenizer"
-        + (f" for {dataset}" if dataset else ""),
+        title=f"{_display_name(family)} action tokenizer" + (f" for {dataset}" if dataset else ""),
         family=family,
         saved_type=saved_type,
         chunk_size=c.chunk_size,
@@ -173,6 +172,12 @@ lerobot-eval --policy.path={policy} --env.type=simpler_widowx --env.task=all --e
 Its frozen **{tokenizer}** action tokenizer is stored inside the checkpoint (`action_tokenizer.*` tensors); the
 policy predicts the token ids of each {chunk}-step action chunk and decodes them with it.
 """
+
+
+def _display_name(family: str) -> str:
+    """The family's ``display_name`` (FAST, SALT), else its type name."""
+    known = TokenizerConfig.get_known_choices()
+    return (known[family].display_name if family in known else None) or family
 
 
 def add_plugin_info(card: ModelCard, config: Any) -> ModelCard:

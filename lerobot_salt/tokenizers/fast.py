@@ -131,6 +131,8 @@ class FastConfig(TokenizerConfig):
             gripper of ``prev_action`` (required by ``decode``), with ``valid=False``.
     """
 
+    display_name = "FAST"
+
     # Multiplier on DCT coefficients before rounding (rate / precision trade-off).
     scale: float = 10.0
     # BPE vocabulary size (ids are in [0, vocab_size)), including the coefficient alphabet.
