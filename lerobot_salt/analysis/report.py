@@ -1,0 +1,339 @@
+"""``lerobot-salt-report``: the SALT paper's diagnostics of a labelled dataset and its tokenizers, as one report.
+
+:func:`run_report` loads the verb-labelled episodes and the tokenizers once (:func:`prepare`), runs each chosen
+section (:data:`SECTIONS`), and writes into ``output_dir``::
+
+    report.md          the report: summary table first, then each section with its figures
+    report.json        every section's numbers (``sections.<name>``), the dataset, the tokenizers
+    figures/*.png      the figures report.md links
+    sections/<name>.json   one finished section each: the resume points
+
+Resumable: a section whose ``sections/<name>.json`` exists with the same inputs (dataset episodes, tokenizer
+files, section options: the ``fingerprint``) is not run again; report.md and report.json are rebuilt from the
+section files on every run. A section that cannot run on the given inputs is recorded as skipped, with the
+reason, and the other sections go on.
+
+Bad input: no ``meta/verb_labels.json`` (the error says to run ``lerobot-salt-label-verbs``); classes with fewer
+than ``min_class_episodes`` episodes are dropped and listed in the report; a tokenizer whose action dimension
+differs from the dataset's, or whose chunk size differs from the first tokenizer's, is named in the error.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+from collections import Counter
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from tqdm import tqdm
+
+from lerobot_salt.analysis.probes import ProbeConfig, load_labeled_episodes
+from lerobot_salt.atomic import atomic_write_json, atomic_write_text
+from lerobot_salt.data.reading import Episode, episode_instructions, load_episodes, split_episodes
+from lerobot_salt.tokenizers.base import ActionTokenizer, file_sha256
+
+logger = logging.getLogger(__name__)
+
+# Report sections in the order report.md shows them (the summary table, paper Table 3 shape, comes first).
+SECTION_ORDER = ("cooccurrence",)
+SECTION_TITLES = {
+    "summary": "Summary",
+    "rate_distortion": "Rate-distortion sweep",
+    "cooccurrence": "Code-verb co-occurrence",
+    "signatures": "Motion signatures",
+}
+# Bump when a section's output format changes: an older section file is then recomputed.
+FORMAT_VERSION = 1
+
+
+class SectionSkippedError(Exception):
+    """Raised by a section that cannot run on these inputs; its message is the reason shown in the report."""
+
+
+@dataclass
+class ReportOptions:
+    """What the report runs and how (the library form of ``lerobot-salt-report``'s options)."""
+
+    # Sections to run, in any order (SECTION_ORDER lists them).
+    sections: list[str] = field(default_factory=lambda: list(SECTION_ORDER))
+    # Classes with fewer episodes than this are dropped (and listed); at least the probes' fold count.
+    min_class_episodes: int = 5
+    # The probe of the summary table (fast preset by default; --probe.preset=paper for the paper's probe).
+    probe: ProbeConfig = field(default_factory=ProbeConfig)
+
+    def __post_init__(self) -> None:
+        unknown = [s for s in self.sections if s not in SECTION_ORDER]
+        if unknown:
+            raise ValueError(f"unknown report sections {unknown}; choose from {list(SECTION_ORDER)}")
+        if self.min_class_episodes < self.probe.num_folds:
+            raise ValueError(
+                f"min_class_episodes={self.min_class_episodes} must be >= the probe's num_folds="
+                f"{self.probe.num_folds} (every fold needs an episode of every class)"
+            )
+
+
+@dataclass
+class ReportData:
+    """Everything the sections read: labelled episodes, the held-out split, the tokenizers."""
+
+    repo_id: str
+    root: str
+    action_key: str
+    episodes: list[Episode]
+    labels: np.ndarray  # (E,) class index per episode
+    classes: list[str]
+    dropped_classes: dict[str, int]  # class -> episodes, dropped for having < min_class_episodes
+    train_indices: list[int]  # dataset episode indices of the tokenizer-training split's sides
+    heldout_indices: list[int]
+    tokenizers: dict[str, ActionTokenizer]
+    tokenizer_sources: dict[str, str]
+    fingerprint: dict[str, Any]
+    cache: dict[str, Any] = field(default_factory=dict)
+
+    def heldout_episodes(self) -> list[Episode]:
+        """The held-out side of the by-episode split (labelled or not), read once."""
+        if "heldout" not in self.cache:
+            self.cache["heldout"] = load_episodes(
+                self.repo_id, self.root, self.action_key, episodes=self.heldout_indices
+            )
+        return self.cache["heldout"]
+
+    def train_episodes(self) -> list[Episode]:
+        """The training side of the by-episode split, read once."""
+        if "train" not in self.cache:
+            self.cache["train"] = load_episodes(
+                self.repo_id, self.root, self.action_key, episodes=self.train_indices
+            )
+        return self.cache["train"]
+
+
+# ------------------------------------------------------------------------------------------------ inputs
+def tokenizer_name(source: str, taken: set[str]) -> str:
+    """A short unique name: the directory's name (its parent's when it is called ``tokenizer``)."""
+    p = Path(source.rstrip("/"))
+    base = p.parent.name if p.name == "tokenizer" and p.parent.name else p.name
+    name, k = base or source, 2
+    while name in taken:
+        name, k = f"{base}-{k}", k + 1
+    return name
+
+
+def _artifact_hash(source: str) -> str:
+    """sha256 over the files of a local tokenizer directory (the source string for a Hub id)."""
+    p = Path(source)
+    if not p.is_dir():
+        return hashlib.sha256(source.encode()).hexdigest()
+    h = hashlib.sha256()
+    for f in sorted(x for x in p.rglob("*") if x.is_file()):
+        h.update(f.relative_to(p).as_posix().encode())
+        h.update(file_sha256(f).encode())
+    return h.hexdigest()
+
+
+def drop_thin_classes(
+    labels: np.ndarray, classes: Sequence[str], min_count: int
+) -> tuple[np.ndarray, np.ndarray, list[str], dict[str, int]]:
+    """Drop classes with fewer than ``min_count`` episodes.
+
+    Returns:
+        ``(keep, labels, classes, dropped)``: bool mask of kept episodes, their labels re-indexed into the kept
+        ``classes`` (order preserved), and ``{dropped class: its episode count}``.
+    """
+    counts = Counter(int(y) for y in labels)
+    dropped = {classes[c]: n for c, n in sorted(counts.items()) if n < min_count}
+    kept = [c for c in range(len(classes)) if counts.get(c, 0) >= min_count]
+    remap = np.full(len(classes), -1, dtype=np.int64)
+    remap[kept] = np.arange(len(kept))
+    keep = remap[labels] >= 0
+    return keep, remap[labels[keep]], [classes[c] for c in kept], dropped
+
+
+def check_tokenizers(
+    tokenizers: dict[str, ActionTokenizer], action_dim: int, sources: dict[str, str]
+) -> None:
+    """Every tokenizer must read the dataset's actions and share one chunk size; the error names the culprit."""
+    first = None
+    for name, tok in tokenizers.items():
+        if tok.config.action_dim != action_dim:
+            raise ValueError(
+                f"tokenizer {name} ({sources[name]}) has action_dim={tok.config.action_dim} but the dataset's "
+                f"actions have dimension {action_dim}; train it on this dataset (lerobot-salt-train-tokenizer) "
+                "or pick another --dataset.action_key"
+            )
+        if first is None:
+            first = (name, tok.config.chunk_size)
+        elif tok.config.chunk_size != first[1]:
+            raise ValueError(
+                f"tokenizer {name} ({sources[name]}) has chunk_size={tok.config.chunk_size} but {first[0]} has "
+                f"{first[1]}; the report compares tokenizers chunk by chunk: pass tokenizers of one chunk size"
+            )
+
+
+def prepare(
+    repo_id: str,
+    root: str,
+    tokenizer_sources: Sequence[str],
+    options: ReportOptions,
+    action_key: str = "action",
+    split: str = "all",
+    val_fraction: float = 0.1,
+    split_seed: int = 42,
+) -> ReportData:
+    """Load the labelled episodes (``split`` as in ``lerobot-salt-probe``) and the tokenizers; check them."""
+    episodes, labels, classes = load_labeled_episodes(
+        repo_id, root, action_key, split, val_fraction, split_seed, min_class_count=1
+    )
+    keep, labels, classes, dropped = drop_thin_classes(labels, classes, options.min_class_episodes)
+    if dropped:
+        logger.warning("dropping classes with < %d episodes: %s", options.min_class_episodes, dropped)
+    episodes = [ep for ep, k in zip(episodes, keep, strict=True) if k]
+    if len(classes) < 2:
+        raise ValueError(
+            f"{root}: {len(classes)} verb class(es) with >= {options.min_class_episodes} episodes "
+            f"(dropped: {dropped}); the report needs at least 2"
+        )
+    train, heldout = split_episodes(sorted(episode_instructions(root)), val_fraction, split_seed)
+    toks, sources = {}, {}
+    for src in tqdm(
+        list(tokenizer_sources), desc="load tokenizers", unit="tok", disable=not tokenizer_sources
+    ):
+        name = tokenizer_name(str(src), set(toks))
+        toks[name] = ActionTokenizer.from_pretrained(src).eval()
+        sources[name] = str(src)
+    check_tokenizers(toks, int(episodes[0].actions.shape[1]), sources)
+    fingerprint = {
+        "format": FORMAT_VERSION,
+        "dataset": {"repo_id": repo_id, "root": str(Path(root).resolve()), "action_key": action_key,
+                    "split": split, "val_fraction": val_fraction, "split_seed": split_seed,
+                    "episodes": [ep.index for ep in episodes], "labels": labels.tolist()},
+        "tokenizers": {n: {"source": sources[n], "sha256": _artifact_hash(sources[n])} for n in toks},
+    }  # fmt: skip
+    return ReportData(
+        repo_id, str(root), action_key, episodes, labels, classes, dropped, train, heldout, toks, sources,
+        fingerprint,
+    )  # fmt: skip
+
+
+# ------------------------------------------------------------------------------------------------ sections
+# A section: (data, options, figures_dir) -> {"markdown": str, "figures": [names], ...numbers}.
+SectionFn = Callable[[ReportData, ReportOptions, Path], dict[str, Any]]
+
+
+def section_functions() -> dict[str, SectionFn]:
+    """The implemented sections by name (imported lazily: each pulls in its own analysis module)."""
+    from lerobot_salt.analysis import report_sections
+
+    return {name: getattr(report_sections, f"section_{name}") for name in SECTION_ORDER}
+
+
+def section_options(name: str, options: ReportOptions) -> dict[str, Any]:
+    """The options a section's result depends on (part of its fingerprint)."""
+    opts: dict[str, Any] = {"probe": asdict(options.probe), "min_class_episodes": options.min_class_episodes}
+    return opts
+
+
+def _load_done(path: Path, fingerprint: dict[str, Any]) -> dict[str, Any] | None:
+    if not path.is_file():
+        return None
+    try:
+        saved = json.loads(path.read_text())
+    except json.JSONDecodeError:
+        return None
+    return saved if saved.get("fingerprint") == fingerprint else None
+
+
+def check_output_dir(output_dir: Path) -> None:
+    """An existing, non-empty ``output_dir`` must be an earlier report (it holds ``sections/``)."""
+    if output_dir.exists() and not output_dir.is_dir():
+        raise FileExistsError(f"--output_dir={output_dir} exists and is not a directory")
+    if output_dir.is_dir() and any(output_dir.iterdir()) and not (output_dir / "sections").is_dir():
+        raise FileExistsError(
+            f"--output_dir={output_dir} is not empty and holds no earlier report (no sections/); "
+            "pass a new or empty directory"
+        )
+
+
+def run_sections(
+    data: ReportData, options: ReportOptions, output_dir: Path, functions: dict[str, SectionFn] | None = None
+) -> dict[str, dict[str, Any]]:
+    """Run (or resume) each chosen section; returns ``{name: saved section}`` in report order."""
+    functions = functions or section_functions()
+    figures = output_dir / "figures"
+    figures.mkdir(parents=True, exist_ok=True)
+    (output_dir / "sections").mkdir(parents=True, exist_ok=True)
+    chosen = [s for s in SECTION_ORDER if s in options.sections]
+    out = {}
+    for name in tqdm(chosen, desc="report sections", unit="section"):
+        path = output_dir / "sections" / f"{name}.json"
+        fingerprint = {**data.fingerprint, "section": name, "options": section_options(name, options)}
+        done = _load_done(path, fingerprint)
+        if done is not None:
+            logger.info("section %s: finished earlier (%s), skipped", name, path)
+            out[name] = done
+            continue
+        try:
+            result = {"status": "done", **functions[name](data, options, figures)}
+        except SectionSkippedError as why:
+            logger.warning("section %s skipped: %s", name, why)
+            result = {"status": "skipped", "reason": str(why), "markdown": ""}
+        saved = {"fingerprint": fingerprint, **result}
+        atomic_write_json(path, saved)
+        out[name] = saved
+    return out
+
+
+def render_markdown(data: ReportData, sections: dict[str, dict[str, Any]]) -> str:
+    """report.md: the dataset and tokenizers, then each section (the summary first)."""
+    counts = Counter(data.labels.tolist())
+    lines = [
+        "# lerobot-salt report",
+        "",
+        f"Dataset `{data.repo_id}` at `{data.root}`: {len(data.episodes)} labelled episodes, "
+        f"{len(data.classes)} verb classes ({', '.join(f'{c} {counts[i]}' for i, c in enumerate(data.classes))}).",
+    ]
+    if data.dropped_classes:
+        dropped = ", ".join(f"{c} ({n})" for c, n in data.dropped_classes.items())
+        lines.append(f"Dropped for too few episodes (`--min_class_episodes`): {dropped}.")
+    lines += ["", "Tokenizers:", ""]
+    for name, tok in data.tokenizers.items():
+        lines.append(
+            f"- **{name}**: `{data.tokenizer_sources[name]}` ({tok.config.type}, vocabulary {tok.vocab_size}, "
+            f"{tok.tokens_per_chunk:g} tokens per chunk of {tok.config.chunk_size} steps, "
+            f"{tok.bits_per_timestep:.2f} bits per timestep)"
+        )
+    for name, sec in sections.items():
+        lines += ["", f"## {SECTION_TITLES[name]}", ""]
+        if sec["status"] == "skipped":
+            lines.append(f"Skipped: {sec['reason']}")
+        else:
+            lines.append(sec["markdown"].rstrip())
+    return "\n".join(lines) + "\n"
+
+
+def run_report(
+    data: ReportData,
+    options: ReportOptions,
+    output_dir: str | Path,
+    functions: dict[str, SectionFn] | None = None,
+) -> dict[str, Any]:
+    """Run the sections and write report.md and report.json; returns the report.json payload."""
+    output_dir = Path(output_dir)
+    check_output_dir(output_dir)
+    sections = run_sections(data, options, output_dir, functions)
+    payload = {
+        "dataset": {"repo_id": data.repo_id, "root": data.root, "episodes": len(data.episodes),
+                    "classes": data.classes, "class_counts": np.bincount(data.labels).tolist(),
+                    "dropped_classes": data.dropped_classes},
+        "tokenizers": {n: {"source": data.tokenizer_sources[n], "type": t.config.type,
+                           "bits_per_timestep": t.bits_per_timestep} for n, t in data.tokenizers.items()},
+        "sections": {n: {k: v for k, v in s.items() if k not in ("markdown", "fingerprint")}
+                     for n, s in sections.items()},
+    }  # fmt: skip
+    atomic_write_json(output_dir / "report.json", payload)
+    atomic_write_text(output_dir / "report.md", render_markdown(data, sections))
+    return payload

@@ -1,0 +1,239 @@
+"""lerobot-salt-report: co-occurrence / lookup / McNemar on hand-built cases, the CLI's layout, resume, bad input."""
+
+import json
+import shutil
+import sys
+
+import numpy as np
+import pytest
+from scipy.stats import binomtest
+
+from lerobot_salt.analysis.report import drop_thin_classes, tokenizer_name
+from lerobot_salt.analysis.report_cooccurrence import (
+    code_entropy_bits,
+    cooccurrence,
+    fit_lookup,
+    lookup_cv,
+    mcnemar_exact,
+    order_by_dominant_verb,
+    predict_lookup,
+    prefix_keys,
+    selectivity,
+)
+
+
+# ================================================================================================ co-occurrence
+def test_cooccurrence_counts_and_code_order_on_a_hand_built_case():
+    # rows: (code, verb); code 3 is never used
+    codes = np.array([0, 0, 0, 0, 1, 1, 1, 2, 2])
+    verbs = np.array([1, 1, 1, 1, 0, 0, 0, 0, 1])
+    counts = cooccurrence(codes, verbs, num_classes=2, vocab_size=4)
+    assert counts.tolist() == [[0, 3, 1, 0], [4, 0, 1, 0]]
+    # verb 0's codes first (code 1: share 1.0, then code 2: tied 0.5, argmax -> verb 0), then verb 1's (code 0)
+    assert order_by_dominant_verb(counts).tolist() == [1, 2, 0]
+    assert code_entropy_bits(counts) == pytest.approx([0.0, 0.0, 1.0])
+    sel = selectivity(counts)
+    assert sel["mean_code_entropy_bits"] == pytest.approx(2 / 9)  # (4*0 + 3*0 + 2*1) / 9 rows
+    p = np.array([4, 5]) / 9
+    assert sel["verb_entropy_bits"] == pytest.approx(float(-(p * np.log2(p)).sum()))
+    assert sel["used_codes"] == 3
+
+
+def test_prefix_keys_number_the_tuples_of_the_first_k_groups():
+    codes = np.array([[0, 1], [0, 2], [0, 1], [1, 1]])
+    keys = prefix_keys(codes)
+    assert keys[:, 0].tolist() == [0, 0, 0, 1]
+    assert keys[:, 1].tolist() == [0, 1, 0, 2]  # (0,1) (0,2) (0,1) (1,1)
+
+
+def test_lookup_table_and_votes_break_ties_by_the_training_prior():
+    prior = np.array([1, 3])
+    table = fit_lookup(np.array([7, 7, 9, 9, 9]), np.array([0, 1, 0, 0, 1]), 2, prior)
+    assert table[0].tolist() == [7, 9] and table[1].tolist() == [
+        1,
+        0,
+    ]  # key 7: tie 1-1 -> verb 1 (prior 3 > 1)
+    # episode 10: keys 9, 9, 7 -> votes verb 0 twice, verb 1 once -> 0; episode 11: 7, 9 -> tie -> prior -> 1;
+    # episode 12: only an unseen key -> no vote -> the prior's verb 1.
+    keys, owner = np.array([9, 9, 7, 7, 9, 42]), np.array([10, 10, 10, 11, 11, 12])
+    pred, found = predict_lookup(table, keys, owner, np.array([10, 11, 12]), 2, prior)
+    assert pred.tolist() == [0, 1, 1] and found == 5
+
+
+def test_lookup_cv_on_constructed_cases():
+    # 10 episodes per class, 3 chunks each: class c's chunks have codes (c, c, 5); code 5 ties and votes one way.
+    labels = np.repeat([0, 1], 10)
+    owner = np.repeat(np.arange(20), 3)
+    keys = np.array([[c, c, 5] for c in labels]).reshape(-1)
+    res = lookup_cv(keys, owner, labels, 2)
+    assert res["accuracy"] == 1.0 and res["correct"].all() and res["coverage"] == 1.0
+    # Every chunk's code unique to its episode: nothing held out is ever seen; every prediction is the training
+    # majority (class 0: 15 of 25), so each stratified fold (3 + 2 held out) scores 3/5.
+    labels = np.array([0] * 15 + [1] * 10)
+    res = lookup_cv(np.arange(25), np.arange(25), labels, 2)
+    assert res["folds"] == pytest.approx([0.6] * 5) and res["coverage"] == 0.0
+    assert res["correct"].tolist() == [True] * 15 + [False] * 10
+
+
+def test_mcnemar_exact_p_value_on_a_known_table():
+    # 10 both right, 5 only A right, 1 only B right, 4 both wrong: exact p = 2 * P(Bin(6, .5) <= 1) = 14/64.
+    a = np.array([1] * 10 + [1] * 5 + [0] * 1 + [0] * 4, dtype=bool)
+    b = np.array([1] * 10 + [0] * 5 + [1] * 1 + [0] * 4, dtype=bool)
+    res = mcnemar_exact(a, b)
+    assert (res["a_only"], res["b_only"]) == (5, 1)
+    assert res["table"] == [[10, 5], [1, 4]]
+    assert res["p_value"] == pytest.approx(14 / 64) == pytest.approx(binomtest(1, 6, 0.5).pvalue)
+    assert mcnemar_exact(a, a)["p_value"] == 1.0
+    with pytest.raises(ValueError, match="same episodes"):
+        mcnemar_exact(a, b[:-1])
+
+
+def test_drop_thin_classes_reindexes_and_lists_them():
+    labels = np.array([0, 0, 0, 1, 2, 2, 2, 1, 0])
+    keep, y, classes, dropped = drop_thin_classes(labels, ["a", "b", "c"], 3)
+    assert classes == ["a", "c"] and dropped == {"b": 2}
+    assert keep.tolist() == [True, True, True, False, True, True, True, False, True]
+    assert y.tolist() == [0, 0, 0, 1, 1, 1, 0]
+
+
+def test_tokenizer_names_are_short_and_unique():
+    taken: set[str] = set()
+    names = []
+    for src in ["out/salt/tokenizer", "out/vq/", "other/salt/tokenizer"]:
+        names.append(tokenizer_name(src, taken))
+        taken.add(names[-1])
+    assert names == ["salt", "vq", "salt-2"]
+
+
+# ================================================================================================ the CLI
+@pytest.fixture(scope="module")
+def report_inputs(tmp_path_factory):
+    """A 30-episode synthetic dataset (3 verbs x 10) and two saved tokenizers: a 3-group VQ-VAE and an 8-bin Bin."""
+    from lerobot_salt.data.reading import load_episodes
+    from lerobot_salt.data.synthetic import SyntheticConfig, make_dataset
+    from lerobot_salt.tokenizers import (
+        BinConfig,
+        BinTokenizer,
+        VQVAEConfig,
+        VQVAETokenizer,
+        compute_action_stats,
+    )
+
+    base = tmp_path_factory.mktemp("report")
+    cfg = SyntheticConfig(
+        num_episodes=30,
+        verbs=["push", "flip", "open"],
+        min_episodes_per_verb=10,
+        image_size=32,
+        num_workers=0,
+    )
+    root = make_dataset(cfg, base / "dataset", repo_id="local/report_test")
+    episodes = load_episodes("local/report_test", root)
+    stats = compute_action_stats(np.concatenate([ep.actions for ep in episodes]))
+    vq = VQVAETokenizer(
+        VQVAEConfig(num_quantizers=3, codebook_size=16, latent_dim=8, encoder_hidden=[8]), stats
+    )
+    vq.save_pretrained(base / "vq" / "tokenizer")
+    BinTokenizer(BinConfig(n_bins=8), stats).save_pretrained(base / "bin")
+    return root, [str(base / "vq" / "tokenizer"), str(base / "bin")], base
+
+
+def _run(monkeypatch, root, tokenizers, out, *extra):
+    from lerobot_salt.scripts.report import report
+
+    monkeypatch.setattr(sys, "argv", [
+        "lerobot-salt-report", "--dataset.repo_id=local/report_test", f"--dataset.root={root}",
+        f"--tokenizers=[{','.join(tokenizers)}]", f"--output_dir={out}", *extra,
+    ])  # fmt: skip
+    return report()
+
+
+def test_report_cli_layout_numbers_and_resume(report_inputs, tmp_path, monkeypatch):
+    from lerobot_salt.analysis.report_cooccurrence import episode_codes
+    from lerobot_salt.data.verbs import VerbLabels
+    from lerobot_salt.tokenizers import ActionTokenizer
+
+    root, toks, _ = report_inputs
+    out = tmp_path / "report"
+    payload = _run(monkeypatch, root, toks, out)
+    assert (out / "report.md").is_file() and json.loads((out / "report.json").read_text()) == payload
+    assert sorted(p.name for p in (out / "figures").iterdir()) == [
+        "cooccurrence_bin.png",
+        "cooccurrence_vq.png",
+    ]
+    assert all(p.stat().st_size > 5000 for p in (out / "figures").iterdir())
+    co = payload["sections"]["cooccurrence"]
+    assert co["status"] == "done"
+    # Counts against an independent recount: every VQ chunk once per group, every Bin token once.
+    labels = VerbLabels.load(root)
+    classes = payload["dataset"]["classes"]
+    eps = sorted(labels.episodes)
+    vq = ActionTokenizer.from_pretrained(toks[0])
+    from lerobot_salt.data.reading import load_episodes
+
+    episodes = load_episodes("local/report_test", root, episodes=eps)
+    ids, mask, ep_of = episode_codes(vq, episodes)
+    y = np.array([classes.index(labels.episodes[ep.index]) for ep in episodes])
+    for g, group in enumerate(co["tokenizers"]["vq"]["groups"]):
+        expect = np.zeros((3, 16), dtype=int)
+        for code, e in zip(ids[:, g], ep_of, strict=True):
+            expect[y[e], code] += 1
+        assert np.array_equal(group["counts"], expect)
+    bin_counts = np.asarray(co["tokenizers"]["bin"]["groups"][0]["counts"])
+    assert bin_counts.sum(1).tolist() == [56 * int((y[ep_of] == c).sum()) for c in range(3)]
+    # McNemar p from the saved per-episode correctness, recomputed with scipy's exact binomial test.
+    t = co["mcnemar"][0]
+    a = np.array(co["tokenizers"]["vq"]["prefixes"][t["a_prefix"] - 1]["lookup"]["correct"], dtype=bool)
+    b = np.array(co["tokenizers"]["bin"]["prefixes"][t["b_prefix"] - 1]["lookup"]["correct"], dtype=bool)
+    n01, n10 = int((a & ~b).sum()), int((~a & b).sum())
+    assert (t["a_only"], t["b_only"]) == (n01, n10)
+    expect_p = 1.0 if n01 + n10 == 0 else binomtest(min(n01, n10), n01 + n10, 0.5).pvalue
+    assert t["p_value"] == pytest.approx(expect_p)
+    md = (out / "report.md").read_text()
+    assert "## Code-verb co-occurrence" in md and "figures/cooccurrence_vq.png" in md and "| g3 |" in md
+    # Resume: the finished section file is reused as is (not rewritten); another tokenizer set recomputes it.
+    section = out / "sections" / "cooccurrence.json"
+    before = (section.stat().st_mtime_ns, section.read_text())
+    assert _run(monkeypatch, root, toks, out) == payload
+    assert (section.stat().st_mtime_ns, section.read_text()) == before
+    again = _run(monkeypatch, root, toks[:1], out)
+    assert list(again["sections"]["cooccurrence"]["tokenizers"]) == ["vq"]
+    assert again["sections"]["cooccurrence"]["mcnemar"] == []
+
+
+def test_report_bad_inputs(report_inputs, tmp_path, monkeypatch):
+    from lerobot_salt.tokenizers import BinConfig, BinTokenizer
+
+    root, toks, base = report_inputs
+    # No verb labels: the error says how to make them.
+    bare = tmp_path / "bare"
+    shutil.copytree(root, bare)
+    (bare / "meta" / "verb_labels.json").unlink()
+    with pytest.raises(FileNotFoundError, match="lerobot-salt-label-verbs"):
+        _run(monkeypatch, bare, toks, tmp_path / "o1")
+    # A tokenizer of another action dim / chunk size is named.
+    BinTokenizer(BinConfig(n_bins=8, action_dim=6, gripper_dims=[5])).save_pretrained(tmp_path / "d6")
+    with pytest.raises(ValueError, match=r"tokenizer d6 .*action_dim=6 .*dimension 7"):
+        _run(monkeypatch, root, [toks[0], str(tmp_path / "d6")], tmp_path / "o2")
+    BinTokenizer(BinConfig(n_bins=8, chunk_size=4)).save_pretrained(tmp_path / "c4")
+    with pytest.raises(ValueError, match=r"tokenizer c4 .*chunk_size=4 but vq has 8"):
+        _run(monkeypatch, root, [toks[0], str(tmp_path / "c4")], tmp_path / "o3")
+    # A non-empty directory that is no earlier report is refused.
+    (tmp_path / "o4").mkdir()
+    (tmp_path / "o4" / "mine.txt").write_text("x")
+    with pytest.raises(FileExistsError, match="holds no earlier report"):
+        _run(monkeypatch, root, toks, tmp_path / "o4")
+    # Classes with < 5 episodes are dropped and listed; a section without its inputs is skipped with a reason.
+    thin = tmp_path / "thin"
+    shutil.copytree(root, thin)
+    path = thin / "meta" / "verb_labels.json"
+    raw = json.loads(path.read_text())
+    for k in list(raw["episodes"])[:3]:
+        raw["episodes"][k] = "wipe"
+    raw["classes"].append("wipe")
+    path.write_text(json.dumps(raw))
+    payload = _run(monkeypatch, thin, [], tmp_path / "o5")
+    assert payload["dataset"]["dropped_classes"] == {"wipe": 3} and payload["dataset"]["episodes"] == 27
+    md = (tmp_path / "o5" / "report.md").read_text()
+    assert "wipe (3)" in md and "Skipped: no tokenizer given" in md
+    assert payload["sections"]["cooccurrence"]["status"] == "skipped"
