@@ -64,15 +64,6 @@ from pathlib import Path
 
 import numpy as np
 
-# The dataset summary moved to lerobot_salt.analysis.dataset_summary; re-exported here for one release.
-from lerobot_salt.analysis.dataset_summary import (
-    LOW_Z,
-    format_summary,
-    motion_features,
-    plot_summary,
-    summarize,
-    write_summary,
-)
 from lerobot_salt.atomic import staged_directory
 from lerobot_salt.data.schema import ACTION_KEY, FPS, IMAGE_KEY, ROBOT_TYPE, STATE_KEY, STATE_NAMES
 from lerobot_salt.data.synthetic_io import SYNTHETIC_FILE, dataset_features, write_fast, write_lerobot
@@ -82,15 +73,35 @@ from lerobot_salt.data.verbs import VerbLabels
 from lerobot_salt.envs.synthetic.world import GRIPPER_NOISE, run_actions, world_state
 
 __all__ = [
-    "ACTION_KEY", "DIRECTION_WORDS", "EVAL_SEED", "FPS", "GENERATOR_VERSION", "IMAGE_KEY", "INSTRUCTION_TEMPLATES", "LOW_Z",
+    "ACTION_KEY", "DIRECTION_WORDS", "EVAL_SEED", "FPS", "GENERATOR_VERSION", "IMAGE_KEY", "INSTRUCTION_TEMPLATES",
     "MOTION_ONLY_GROUPS", "PREFIXES", "ROBOT_TYPE", "ROTATION_WORDS", "STATE_KEY", "STATE_NAMES", "SUFFIXES",
     "SYNTHETIC_FILE", "VERB_CLASSES", "VERB_KIND", "VERB_WEIGHTS", "VOCABULARY", "SyntheticConfig",
-    "dataset_features", "episode_rng", "episode_verbs", "format_summary", "generate_episode",
-    "generator_config", "instruction_corpus", "make_dataset", "make_instruction", "motion_features", "plan_episode",
-    "ensure_dataset", "plot_summary", "render_frames", "sample_scene", "summarize", "verb_counts", "write_summary",
+    "dataset_features", "episode_rng", "episode_verbs", "generate_episode",
+    "generator_config", "instruction_corpus", "make_dataset", "make_instruction", "plan_episode",
+    "ensure_dataset", "render_frames", "sample_scene", "verb_counts",
 ]  # fmt: skip
 
 logger = logging.getLogger(__name__)
+
+# The dataset summary moved to lerobot_salt.analysis.dataset_summary; these names resolve there for one release,
+# lazily (module __getattr__), so that importing data/ never imports analysis/.
+_MOVED_TO_ANALYSIS = (
+    "LOW_Z",
+    "format_summary",
+    "motion_features",
+    "plot_summary",
+    "summarize",
+    "write_summary",
+)
+
+
+def __getattr__(name: str):
+    if name in _MOVED_TO_ANALYSIS:
+        from lerobot_salt.analysis import dataset_summary
+
+        return getattr(dataset_summary, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 
 # Bump when a change alters the arrays a given seed produces. 2: states, object track and frames come from the
 # world executing the scripted actions (the actions and instructions of every seed are those of version 1).
