@@ -256,6 +256,23 @@ def test_missing_pipeline_steps_are_named(tiny_policies):
         policy.predict_action_chunk({k: v for k, v in batch.items() if k != OBS_LANGUAGE_TOKENS})
 
 
+def test_targets_are_the_tokenizers_encoding_and_tf32_is_left_as_set(tiny_policies):
+    """The policy's own targets equal tokenizer.encode(tokenizer.normalize(raw)), and encoding them (with TF32
+    matmuls off, as lerobot-train turns them on) leaves the global TF32 setting as it found it."""
+    policy, pre, _, ds = tiny_policies("vqvae")
+    raw = fixed_batch(ds)
+    before = torch.backends.cuda.matmul.allow_tf32
+    torch.backends.cuda.matmul.allow_tf32 = True
+    try:
+        targets, mask = policy.action_targets(pre(raw))
+        assert torch.backends.cuda.matmul.allow_tf32 is True
+    finally:
+        torch.backends.cuda.matmul.allow_tf32 = before
+    tok = policy.action_tokenizer
+    expected = tok.encode(tok.normalize(raw[ACTION]))
+    assert torch.equal(targets, expected.ids) and torch.equal(mask, expected.mask)
+
+
 # ------------------------------------------------------------------------------------------------ id mapping
 
 

@@ -477,7 +477,8 @@ class SaltMinivlaPolicy(PreTrainedPolicy):
         """The training targets: the tokenizer's ids (B, L) and mask (B, L) of the batch's normalized action.
 
         ``L`` is the tokenizer's ``max_tokens_per_chunk`` (wider, with a warning, for a batch that needs it).
-        Encoded in float32 outside autocast, so the ids do not depend on the training precision.
+        Encoded in float32, outside autocast and with TF32 matmuls off (``lerobot-train`` turns them on), so
+        the ids are the tokenizer's own encoding whatever the training precision.
         """
         if ACTION not in batch:
             raise KeyError(
@@ -485,10 +486,15 @@ class SaltMinivlaPolicy(PreTrainedPolicy):
                 f"D) of the preprocessor's normalizer_processor (build it with make_salt_minivla_pre_post_processors)"
             )
         action = batch[ACTION]
-        with torch.autocast(device_type=action.device.type, enabled=False):
-            return encode_actions(
-                self.action_tokenizer, action, self.action_tokenizer.max_tokens_per_chunk, batch
-            )
+        tf32 = torch.backends.cuda.matmul.allow_tf32
+        try:
+            torch.backends.cuda.matmul.allow_tf32 = False
+            with torch.autocast(device_type=action.device.type, enabled=False):
+                return encode_actions(
+                    self.action_tokenizer, action, self.action_tokenizer.max_tokens_per_chunk, batch
+                )
+        finally:
+            torch.backends.cuda.matmul.allow_tf32 = tf32
 
     @torch.no_grad()
     def teacher_forced_ids(self, batch: dict[str, Tensor]) -> tuple[Tensor, Tensor, Tensor]:
