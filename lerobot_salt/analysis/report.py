@@ -40,7 +40,7 @@ from lerobot_salt.tokenizers.base import ActionTokenizer, file_sha256
 logger = logging.getLogger(__name__)
 
 # Report sections in the order report.md shows them (the summary table, paper Table 3 shape, comes first).
-SECTION_ORDER = ("cooccurrence",)
+SECTION_ORDER = ("summary", "cooccurrence")
 SECTION_TITLES = {
     "summary": "Summary",
     "rate_distortion": "Rate-distortion sweep",

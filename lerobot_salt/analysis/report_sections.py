@@ -14,9 +14,14 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
+from lerobot_salt.analysis.plots import plot_confusion
+from lerobot_salt.analysis.probes import probe_continuous, probe_tokenizer
 from lerobot_salt.analysis.report import ReportData, ReportOptions, SectionSkippedError
 from lerobot_salt.analysis.report_cooccurrence import analyse_tokenizer, mcnemar_exact
 from lerobot_salt.atomic import atomic_save_figure
+from lerobot_salt.tokenizers.chunking import collate_episodes
+from lerobot_salt.tokenizers.normalization import compute_action_stats
+from lerobot_salt.tokenizers.training import evaluate_reconstruction
 
 
 def _pyplot():
@@ -44,6 +49,74 @@ def _pm(mean: float, se: float, digits: int = 3) -> str:
 def _need_tokenizers(data: ReportData) -> None:
     if not data.tokenizers:
         raise SectionSkippedError("no tokenizer given (--tokenizers='[dir,...]')")
+
+
+# ================================================================================================ summary
+PROBE_KEYS = ("macro_f1", "macro_f1_se", "accuracy", "accuracy_se", "mutual_information_bits",
+              "mutual_information_bits_se", "label_entropy_bits", "n_episodes")  # fmt: skip
+
+
+def section_summary(data: ReportData, options: ReportOptions, figures: Path) -> dict[str, Any]:
+    """The paper's Table 3 shape: rate, held-out reconstruction L1, token-id probe; the continuous reference."""
+    heldout = data.heldout_episodes() if data.heldout_indices else []
+    jobs = [*data.tokenizers, "continuous"]
+    rows, figs = {}, []
+    for name in tqdm(jobs, desc="summary probes", unit="probe"):
+        if name == "continuous":
+            stats = compute_action_stats(np.concatenate([ep.actions for ep in data.episodes]))
+            res = probe_continuous(data.episodes, data.labels, data.classes, stats, options.probe)
+            row: dict[str, Any] = {"bits_per_timestep": None, "recon_l1": None}
+        else:
+            tok = data.tokenizers[name]
+            res = probe_tokenizer(tok, data.episodes, data.labels, data.classes, options.probe)
+            recon = None
+            if heldout:
+                batch = collate_episodes(heldout, tok.stats, tok.config.chunk_size)
+                recon = evaluate_reconstruction(tok, batch)
+            row = {
+                "bits_per_timestep": float(tok.bits_per_timestep),
+                "recon_l1": recon["l1"] if recon else None,
+                "recon_valid_fraction": recon["valid_fraction"] if recon else None,
+            }
+        row["probe"] = {k: getattr(res, k) for k in PROBE_KEYS}
+        row["probe"]["confusion"] = res.confusion
+        rows[name] = row
+        figs.append(
+            Path(
+                plot_confusion(
+                    res, figures / f"confusion_{name}.png", title=f"{name}: {options.probe.preset} probe"
+                )
+            ).name
+        )
+    p = options.probe
+    md = [
+        "| tokenizer | bits / timestep | recon L1 (held-out) | token-id macro-F1 | accuracy | verb MI (bits) |",
+        "|---|---|---|---|---|---|",
+    ]
+    for name, r in rows.items():
+        pr = r["probe"]
+        bits = "-" if r["bits_per_timestep"] is None else f"{r['bits_per_timestep']:.2f}"
+        l1 = "-" if r["recon_l1"] is None else f"{r['recon_l1']:.4f}"
+        label = "continuous (raw actions)" if name == "continuous" else name
+        md.append(
+            f"| {label} | {bits} | {l1} | {_pm(pr['macro_f1'], pr['macro_f1_se'])} | "
+            f"{_pm(pr['accuracy'], pr['accuracy_se'])} | "
+            f"{_pm(pr['mutual_information_bits'], pr['mutual_information_bits_se'])} |"
+        )
+    h = rows["continuous"]["probe"]["label_entropy_bits"]
+    md += [
+        "",
+        f"Recon L1: mean |decode(encode(x)) - x| in normalized units over the {len(heldout)} episodes of the "
+        f"held-out split (`--dataset.val_fraction`, `--dataset.split_seed`; the tokenizer-training split), "
+        "gripper included. Probe (`lerobot_salt.analysis.probes`): the "
+        f"`{p.preset}` preset (`--probe.preset=paper` for the paper's), {p.num_folds}-fold StratifiedKFold "
+        f"(seed {p.seed}) over the {len(data.episodes)} labelled episodes, mean ± SE over folds; "
+        f"MI = H(Y) - CE with H(Y) = {h:.3f} bits. The continuous reference probes the raw normalized actions. "
+        "The E_in column of the paper's Table 3 needs a policy (not part of this report yet).",
+        "",
+        *(f"![{n} confusion](figures/confusion_{n}.png)" for n in rows),
+    ]
+    return {"markdown": "\n".join(md), "figures": figs, "rows": rows}
 
 
 # ================================================================================================ co-occurrence

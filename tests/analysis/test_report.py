@@ -138,12 +138,16 @@ def report_inputs(tmp_path_factory):
     return root, [str(base / "vq" / "tokenizer"), str(base / "bin")], base
 
 
+# A tiny probe (the fast preset, cut down) keeps the summary section to seconds.
+SMALL_PROBE = ["--probe.d_model=16", "--probe.num_heads=2", "--probe.num_layers=1", "--probe.max_epochs=3"]
+
+
 def _run(monkeypatch, root, tokenizers, out, *extra):
     from lerobot_salt.scripts.report import report
 
     monkeypatch.setattr(sys, "argv", [
         "lerobot-salt-report", "--dataset.repo_id=local/report_test", f"--dataset.root={root}",
-        f"--tokenizers=[{','.join(tokenizers)}]", f"--output_dir={out}", *extra,
+        f"--tokenizers=[{','.join(tokenizers)}]", f"--output_dir={out}", *SMALL_PROBE, *extra,
     ])  # fmt: skip
     return report()
 
@@ -157,10 +161,9 @@ def test_report_cli_layout_numbers_and_resume(report_inputs, tmp_path, monkeypat
     out = tmp_path / "report"
     payload = _run(monkeypatch, root, toks, out)
     assert (out / "report.md").is_file() and json.loads((out / "report.json").read_text()) == payload
-    assert sorted(p.name for p in (out / "figures").iterdir()) == [
-        "cooccurrence_bin.png",
-        "cooccurrence_vq.png",
-    ]
+    figures = ["confusion_bin.png", "confusion_continuous.png", "confusion_vq.png", "cooccurrence_bin.png",
+               "cooccurrence_vq.png"]  # fmt: skip
+    assert sorted(p.name for p in (out / "figures").iterdir()) == sorted(figures)
     assert all(p.stat().st_size > 5000 for p in (out / "figures").iterdir())
     co = payload["sections"]["cooccurrence"]
     assert co["status"] == "done"
@@ -192,10 +195,12 @@ def test_report_cli_layout_numbers_and_resume(report_inputs, tmp_path, monkeypat
     md = (out / "report.md").read_text()
     assert "## Code-verb co-occurrence" in md and "figures/cooccurrence_vq.png" in md and "| g3 |" in md
     # Resume: the finished section file is reused as is (not rewritten); another tokenizer set recomputes it.
-    section = out / "sections" / "cooccurrence.json"
-    before = (section.stat().st_mtime_ns, section.read_text())
+    assert md.index("## Summary") < md.index("## Code-verb co-occurrence")
+    sections = sorted((out / "sections").iterdir())
+    assert [p.name for p in sections] == ["cooccurrence.json", "summary.json"]
+    before = [(p.stat().st_mtime_ns, p.read_text()) for p in sections]
     assert _run(monkeypatch, root, toks, out) == payload
-    assert (section.stat().st_mtime_ns, section.read_text()) == before
+    assert [(p.stat().st_mtime_ns, p.read_text()) for p in sections] == before
     again = _run(monkeypatch, root, toks[:1], out)
     assert list(again["sections"]["cooccurrence"]["tokenizers"]) == ["vq"]
     assert again["sections"]["cooccurrence"]["mcnemar"] == []
@@ -237,3 +242,49 @@ def test_report_bad_inputs(report_inputs, tmp_path, monkeypatch):
     md = (tmp_path / "o5" / "report.md").read_text()
     assert "wipe (3)" in md and "Skipped: no tokenizer given" in md
     assert payload["sections"]["cooccurrence"]["status"] == "skipped"
+
+
+def test_summary_section_numbers(report_inputs, tmp_path, monkeypatch):
+    """Recon L1 recomputed by hand for Bin on the held-out split; the probe numbers equal a direct probe call."""
+    import torch
+
+    from lerobot_salt.analysis.probes import ProbeConfig, probe_tokenizer
+    from lerobot_salt.data.reading import episode_instructions, load_episodes, split_episodes
+    from lerobot_salt.data.verbs import VerbLabels
+    from lerobot_salt.tokenizers import ActionTokenizer
+    from lerobot_salt.tokenizers.chunking import chunk_episode
+
+    root, toks, _ = report_inputs
+    payload = _run(
+        monkeypatch, root, toks[1:], tmp_path / "r", "--sections=[summary]", "--dataset.val_fraction=0.2"
+    )
+    assert list(payload["sections"]) == ["summary"]
+    rows = payload["sections"]["summary"]["rows"]
+    assert list(rows) == ["bin", "continuous"]
+    # Bin's reconstruction: bin centers -1 + (2b + 1) / K of the normalized actions, real steps of the 6 held-out
+    # episodes (20% of 30) only; the gripper dim snaps back exactly.
+    tok = ActionTokenizer.from_pretrained(toks[1])
+    _, held = split_episodes(sorted(episode_instructions(root)), 0.2, 42)
+    assert len(held) == 6
+    err, n = 0.0, 0
+    for ep in load_episodes("local/report_test", root, episodes=held):
+        chunks, step = chunk_episode(ep.actions, 8)
+        x = tok.normalize(torch.from_numpy(chunks)).clamp(-1, 1).numpy()[step]  # (steps, 7)
+        b = np.clip(np.floor((x + 1) * 8 / 2), 0, 7)
+        rec = -1 + (2 * b + 1) / 8
+        rec[:, 6] = np.sign(x[:, 6])
+        err += float(np.abs(rec - x).sum())
+        n += x.size
+    assert rows["bin"]["recon_l1"] == pytest.approx(err / n, rel=1e-5)
+    assert rows["bin"]["bits_per_timestep"] == pytest.approx(56 * 3 / 8)  # 56 tokens x log2(8) bits / 8 steps
+    # The token-id probe: the same episodes, labels and folds as a direct call of the probe.
+    labels = VerbLabels.load(root)
+    classes = payload["dataset"]["classes"]
+    episodes = load_episodes("local/report_test", root, episodes=sorted(labels.episodes))
+    y = np.array([classes.index(labels.episodes[ep.index]) for ep in episodes])
+    cfg = ProbeConfig(d_model=16, num_heads=2, num_layers=1, max_epochs=3)
+    direct = probe_tokenizer(tok, episodes, y, classes, cfg)
+    assert rows["bin"]["probe"]["macro_f1"] == direct.macro_f1
+    assert rows["bin"]["probe"]["confusion"] == direct.confusion
+    md = (tmp_path / "r" / "report.md").read_text()
+    assert "| continuous (raw actions) | - | - |" in md and "`fast` preset" in md
