@@ -84,11 +84,28 @@ def resolve_lm_backbone(name: str) -> dict[str, Any]:
 
 
 def _truncated(config: PretrainedConfig, feature_layer: int) -> PretrainedConfig:
-    """A copy of a ViT config that stops at the layer whose output is used (later layers are never built)."""
-    n = int(config.num_hidden_layers)
-    keep = n + 1 + feature_layer  # hidden_states[-k] of the full model is the output of layer n + 1 - k
+    """A copy of a tower config that stops at the layer whose output is used (later layers are never built).
+
+    ViTs (DINOv2, SigLIP, CLIP) count transformer layers; convolutional towers (ResNet, ConvNeXt: a config
+    with ``depths``) count stages. Either way ``hidden_states[-k]`` of the full model (the embeddings first,
+    then one entry per layer / stage) is the output of layer / stage ``n + 1 - k``.
+    """
+    conv = hasattr(config, "depths") and not hasattr(config, "num_hidden_layers")
+    n = len(config.depths) if conv else int(config.num_hidden_layers)
+    keep = n + 1 + feature_layer
     if keep < 1:
-        raise ValueError(f"vision_feature_layer={feature_layer} is out of range for a {n}-layer vision tower")
+        kind = "stage" if conv else "layer"
+        raise ValueError(
+            f"vision_feature_layer={feature_layer} is out of range for a {n}-{kind} vision tower"
+        )
+    if conv:  # rebuilt, so that derived fields (stage names, out_features) follow the shorter depths
+        raw = {
+            k: v
+            for k, v in config.to_dict().items()
+            if k not in ("out_features", "out_indices", "stage_names")
+        }
+        raw.update(depths=list(config.depths)[:keep], hidden_sizes=list(config.hidden_sizes)[:keep])
+        return type(config)(**raw)
     config = copy.deepcopy(config)
     config.num_hidden_layers = keep
     if hasattr(config, "vision_use_head"):  # SigLIP's pooling head is unused: patch tokens only
@@ -119,7 +136,11 @@ def build_lm(name: str, record: dict[str, Any], load_weights: bool) -> PreTraine
 
 
 class VisionEncoder(nn.Module):
-    """One or more vision towers: images in [0, 1] -> fused patch features (B, N, C)."""
+    """One or more vision towers: images in [0, 1] -> fused patch features (B, N, C).
+
+    A ViT's patch tokens are its features; a convolutional tower's (B, C, h, w) feature map is read as h * w
+    tokens in row-major order (the LM's positions then say where each one is).
+    """
 
     def __init__(self, towers: list[PreTrainedModel], records: list[dict[str, Any]]):
         super().__init__()
@@ -131,12 +152,16 @@ class VisionEncoder(nn.Module):
             )
             self.register_buffer(f"std_{i}", torch.tensor(r["image_std"]).view(1, 3, 1, 1), persistent=False)
         self.num_patches = self._num_patches()
-        self.feature_dim = sum(int(t.config.hidden_size) for t in towers)
+        self.feature_dim = sum(_width(t.config) for t in towers)
 
     def _num_patches(self) -> int:
         counts = []
         for tower, (h, w) in zip(self.towers, self.image_sizes, strict=True):
-            p = int(tower.config.patch_size)
+            p = getattr(tower.config, "patch_size", None)
+            if p is None:  # convolutional: the feature map's size, from one forward pass of a blank image
+                with torch.no_grad():
+                    counts.append(self._tokens(tower, torch.zeros(1, 3, h, w, dtype=PARAM_DTYPE)).shape[1])
+                continue
             if h % p or w % p:
                 raise ValueError(f"vision tower input {h}x{w} is not a multiple of its patch size {p}")
             counts.append((h // p) * (w // p))
@@ -147,6 +172,12 @@ class VisionEncoder(nn.Module):
             )
         return counts[0]
 
+    @staticmethod
+    def _tokens(tower: PreTrainedModel, x: torch.Tensor) -> torch.Tensor:
+        """The last kept layer's output as tokens: (B, prefix + N, C) for a ViT, (B, h * w, C) for a conv net."""
+        hidden = tower(pixel_values=x, output_hidden_states=True).hidden_states[-1]
+        return hidden.flatten(2).transpose(1, 2) if hidden.ndim == 4 else hidden
+
     def forward(self, images: torch.Tensor) -> torch.Tensor:
         """Images (B, 3, H, W) float in [0, 1], any H x W -> patch features (B, N, C)."""
         feats = []
@@ -155,11 +186,15 @@ class VisionEncoder(nn.Module):
             if tuple(x.shape[-2:]) != size:
                 x = F.interpolate(x, size=size, mode="bilinear", align_corners=False, antialias=True)
             x = (x - getattr(self, f"mean_{i}")) / getattr(self, f"std_{i}")  # (B, 3, h, w)
-            hidden = tower(pixel_values=x, output_hidden_states=True).hidden_states[
-                -1
-            ]  # (B, prefix + N, C_i)
+            hidden = self._tokens(tower, x)  # (B, prefix + N, C_i)
             feats.append(hidden[:, hidden.shape[1] - self.num_patches :])  # (B, N, C_i): patch tokens only
         return torch.cat(feats, dim=-1)  # (B, N, C)
+
+
+def _width(config: PretrainedConfig) -> int:
+    """Channels of a tower's features: a ViT's hidden size, a conv net's last kept stage."""
+    sizes = getattr(config, "hidden_sizes", None)
+    return int(sizes[-1]) if sizes else int(config.hidden_size)
 
 
 class Projector(nn.Module):
@@ -278,6 +313,46 @@ def build_small_dino_tower(
             mlp_ratio=2,
             patch_size=patch_size,
             image_size=image_size,
+        )
+    ).save_pretrained(out)
+    BitImageProcessor(
+        size={"height": image_size, "width": image_size},
+        crop_size={"height": image_size, "width": image_size},
+        do_center_crop=False,
+        image_mean=[0.5, 0.5, 0.5],
+        image_std=[0.25, 0.25, 0.25],
+    ).save_pretrained(out)
+    return out
+
+
+def build_small_resnet_tower(
+    out: Path,
+    image_size: int = 64,
+    hidden_sizes: tuple[int, ...] = (32, 64, 128),
+    seed: int = 0,
+) -> Path:
+    """Save one small, randomly initialised ResNet (model + image processor) that reads ``image_size`` px.
+
+    The closed-loop recipe's convolutional tower (docs/closed_loop.md): basic blocks, one per stage, a stride-4
+    stem, then stages of stride 1, 2, 2, ...; with the policy's default ``vision_feature_layer=-2`` the
+    second-to-last stage is read, so a 64 px frame with the default three stages gives 8 x 8 tokens of 64
+    channels (stride 8, like :func:`build_small_dino_tower`'s 8 px patches). Trained from scratch, it learned to
+    place the object from the first frame about twice as fast as that ViT (docs/closed_loop.md, "Vision").
+    Images are resized (no crop) and normalized with mean 0.5 / std 0.25.
+
+    Returns:
+        ``out``, loadable with ``--policy.vision_backbones=[out]``.
+    """
+    from transformers import BitImageProcessor, ResNetConfig, ResNetModel
+
+    torch.manual_seed(seed)
+    ResNetModel(
+        ResNetConfig(
+            embedding_size=int(hidden_sizes[0]),
+            hidden_sizes=[int(h) for h in hidden_sizes],
+            depths=[1] * len(hidden_sizes),
+            layer_type="basic",
+            downsample_in_first_stage=False,
         )
     ).save_pretrained(out)
     BitImageProcessor(
