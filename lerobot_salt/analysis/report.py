@@ -7,6 +7,7 @@ section (:data:`SECTIONS`), and writes into ``output_dir``::
     report.json        every section's numbers (``sections.<name>``), the dataset, the tokenizers
     figures/*.png      the figures report.md links
     sections/<name>.json   one finished section each: the resume points
+    sections/parts/<name>/ the finished parts of a section (e.g. one sweep point), reused after an interruption
 
 Resumable: a section whose ``sections/<name>.json`` exists with the same inputs (dataset episodes, tokenizer
 files, section options: the ``fingerprint``) is not run again; report.md and report.json are rebuilt from the
@@ -40,7 +41,7 @@ from lerobot_salt.tokenizers.base import ActionTokenizer, file_sha256
 logger = logging.getLogger(__name__)
 
 # Report sections in the order report.md shows them (the summary table, paper Table 3 shape, comes first).
-SECTION_ORDER = ("summary", "cooccurrence")
+SECTION_ORDER = ("summary", "rate_distortion", "cooccurrence")
 SECTION_TITLES = {
     "summary": "Summary",
     "rate_distortion": "Rate-distortion sweep",
@@ -65,6 +66,11 @@ class ReportOptions:
     min_class_episodes: int = 5
     # The probe of the summary table (fast preset by default; --probe.preset=paper for the paper's probe).
     probe: ProbeConfig = field(default_factory=ProbeConfig)
+    # Rate-distortion sweep: Bin bins per dim and FAST scales, each refitted on the train split.
+    bin_bins: list[int] = field(default_factory=lambda: [4, 16, 64, 256])
+    fast_scales: list[float] = field(default_factory=lambda: [2.0, 10.0, 50.0])
+    # Rate-distortion sweep: probe the verb MI at every rate (the slow part; false: L1 only).
+    sweep_probe: bool = True
 
     def __post_init__(self) -> None:
         unknown = [s for s in self.sections if s not in SECTION_ORDER]
@@ -94,6 +100,21 @@ class ReportData:
     tokenizer_sources: dict[str, str]
     fingerprint: dict[str, Any]
     cache: dict[str, Any] = field(default_factory=dict)
+    # Where a running section keeps its finished parts (sections/parts/<section>/), and their fingerprint.
+    parts_dir: Path | None = None
+    parts_fingerprint: dict[str, Any] = field(default_factory=dict)
+
+    def cached_part(self, name: str, compute: Callable[[], dict[str, Any]]) -> dict[str, Any]:
+        """``compute()``, or its JSON saved by an earlier run of the same section with the same inputs."""
+        if self.parts_dir is None:
+            return compute()
+        path = self.parts_dir / f"{name}.json"
+        done = _load_done(path, self.parts_fingerprint)
+        if done is not None:
+            return done["part"]
+        part = compute()
+        atomic_write_json(path, {"fingerprint": self.parts_fingerprint, "part": part})
+        return part
 
     def heldout_episodes(self) -> list[Episode]:
         """The held-out side of the by-episode split (labelled or not), read once."""
@@ -234,6 +255,10 @@ def section_functions() -> dict[str, SectionFn]:
 def section_options(name: str, options: ReportOptions) -> dict[str, Any]:
     """The options a section's result depends on (part of its fingerprint)."""
     opts: dict[str, Any] = {"probe": asdict(options.probe), "min_class_episodes": options.min_class_episodes}
+    if name == "rate_distortion":
+        opts.update(
+            bin_bins=options.bin_bins, fast_scales=options.fast_scales, sweep_probe=options.sweep_probe
+        )
     return opts
 
 
@@ -276,11 +301,16 @@ def run_sections(
             logger.info("section %s: finished earlier (%s), skipped", name, path)
             out[name] = done
             continue
+        data.parts_dir = output_dir / "sections" / "parts" / name
+        data.parts_dir.mkdir(parents=True, exist_ok=True)
+        data.parts_fingerprint = fingerprint
         try:
             result = {"status": "done", **functions[name](data, options, figures)}
         except SectionSkippedError as why:
             logger.warning("section %s skipped: %s", name, why)
             result = {"status": "skipped", "reason": str(why), "markdown": ""}
+        finally:
+            data.parts_dir = None
         saved = {"fingerprint": fingerprint, **result}
         atomic_write_json(path, saved)
         out[name] = saved

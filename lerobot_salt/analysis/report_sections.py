@@ -119,6 +119,145 @@ def section_summary(data: ReportData, options: ReportOptions, figures: Path) -> 
     return {"markdown": "\n".join(md), "figures": figs, "rows": rows}
 
 
+# ================================================================================================ rate-distortion
+def _sweep_base(data: ReportData) -> dict[str, Any]:
+    """chunk_size / action_dim / gripper_dims of the refitted tokenizers: the first given tokenizer's."""
+    if data.tokenizers:
+        c = next(iter(data.tokenizers.values())).config
+        return {"chunk_size": c.chunk_size, "action_dim": c.action_dim, "gripper_dims": list(c.gripper_dims)}
+    d = int(data.episodes[0].actions.shape[1])
+    return {"chunk_size": 8, "action_dim": d, "gripper_dims": [6] if d == 7 else []}
+
+
+def _rate_point(data: ReportData, options: ReportOptions, tok, heldout) -> dict[str, Any]:
+    point: dict[str, Any] = {"bits_per_timestep": float(tok.bits_per_timestep),
+                             "tokens_per_chunk": float(tok.tokens_per_chunk), "vocab_size": int(tok.vocab_size)}  # fmt: skip
+    point["l1"] = (
+        evaluate_reconstruction(tok, collate_episodes(heldout, tok.stats, tok.config.chunk_size))["l1"]
+        if heldout
+        else None
+    )
+    if options.sweep_probe:
+        res = probe_tokenizer(tok, data.episodes, data.labels, data.classes, options.probe)
+        point["mi_bits"], point["mi_bits_se"] = res.mutual_information_bits, res.mutual_information_bits_se
+        point["macro_f1"] = res.macro_f1
+    return point
+
+
+def plot_rate_distortion(series: dict[str, list[dict]], continuous_mi: float | None, h_y: float | None,
+                         path: Path) -> str:  # fmt: skip
+    """Held-out L1 and verb MI vs bits per timestep; a line per refitted family, a marker per given tokenizer."""
+    plt = _pyplot()
+    from matplotlib.ticker import NullFormatter, ScalarFormatter
+
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4.2))
+    for name, pts in series.items():
+        pts = [p for p in pts if "bits_per_timestep" in p]
+        if not pts:
+            continue
+        x = [p["bits_per_timestep"] for p in pts]
+        style = (
+            {"marker": "o", "linestyle": "-"}
+            if len(pts) > 1
+            else {"marker": "s", "linestyle": "none", "markersize": 8}
+        )
+        if all(p["l1"] is not None for p in pts):
+            ax1.plot(x, [p["l1"] for p in pts], label=name, **style)
+        if all("mi_bits" in p for p in pts):
+            ax2.errorbar(x, [p["mi_bits"] for p in pts], yerr=[p["mi_bits_se"] for p in pts], label=name,
+                         capsize=3, **style)  # fmt: skip
+    ax1.axhline(0.0, color="k", linestyle="--", linewidth=1, label="continuous (L1 = 0)")
+    if continuous_mi is not None:
+        ax2.axhline(continuous_mi, color="k", linestyle="--", linewidth=1, label="continuous actions")
+    if h_y is not None:
+        ax2.axhline(h_y, color="grey", linestyle=":", linewidth=1, label="H(verb)")
+    for ax, ylab in ((ax1, "held-out L1 (normalized units)"), (ax2, "verb MI = H(Y) - CE (bits)")):
+        ax.set_xscale("log")
+        ax.xaxis.set_major_formatter(ScalarFormatter())
+        ax.xaxis.set_minor_formatter(NullFormatter())
+        ax.set_xlabel("bits per timestep")
+        ax.set_ylabel(ylab)
+        ax.grid(alpha=0.3)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=7)
+    fig.suptitle("Rate-distortion sweep", fontsize=10)
+    return _save(fig, path)
+
+
+def section_rate_distortion(data: ReportData, options: ReportOptions, figures: Path) -> dict[str, Any]:
+    """Held-out L1 and verb MI vs bits per timestep: Bin and FAST refitted at several rates, the given tokenizers."""
+    from lerobot_salt.tokenizers import BinConfig, FastConfig
+    from lerobot_salt.tokenizers.training import fit_tokenizer
+
+    heldout = data.heldout_episodes() if data.heldout_indices else []
+    base = _sweep_base(data)
+    train = data.train_episodes()
+    stats = compute_action_stats(
+        np.concatenate([ep.actions for ep in train]), gripper_dims=tuple(base["gripper_dims"])
+    )
+    jobs = [("bin (refit)", f"bins={b}", lambda b=b: BinConfig(n_bins=b, **base)) for b in options.bin_bins]
+    jobs += [
+        ("fast (refit)", f"scale={s:g}", lambda s=s: FastConfig(scale=s, **base)) for s in options.fast_scales
+    ]
+    jobs += [(name, "given", None) for name in data.tokenizers]
+    series: dict[str, list[dict]] = {}
+    for family, setting, make in tqdm(jobs, desc="rate-distortion points", unit="point"):
+
+        def compute(family=family, setting=setting, make=make) -> dict[str, Any]:
+            if make is None:
+                tok = data.tokenizers[family]
+            else:
+                tok = make().build(stats)
+                try:
+                    fit_tokenizer(tok, train)
+                except ValueError as err:  # e.g. a FAST scale whose alphabet does not fit the vocabulary
+                    return {"setting": setting, "skipped": str(err)}
+            return {"setting": setting, **_rate_point(data, options, tok, heldout)}
+
+        key = f"{family.split()[0]}_{setting.replace('=', '')}" if make is not None else f"given_{family}"
+        series.setdefault(family, []).append(data.cached_part(key, compute))
+    continuous_mi = h_y = None
+    if options.sweep_probe:
+
+        def compute_continuous() -> dict[str, Any]:
+            # The summary's continuous reference (statistics of the labelled episodes, as lerobot-salt-probe).
+            cont_stats = compute_action_stats(np.concatenate([ep.actions for ep in data.episodes]))
+            res = probe_continuous(data.episodes, data.labels, data.classes, cont_stats, options.probe)
+            return {"mi_bits": res.mutual_information_bits, "mi_bits_se": res.mutual_information_bits_se,
+                    "label_entropy_bits": res.label_entropy_bits}  # fmt: skip
+
+        cont = data.cached_part("continuous", compute_continuous)
+        continuous_mi, h_y = cont["mi_bits"], cont["label_entropy_bits"]
+    fig = plot_rate_distortion(series, continuous_mi, h_y, figures / "rate_distortion.png")
+    md = [
+        f"Held-out L1 over the {len(heldout)} held-out-split episodes (normalized units); verb MI = H(Y) - CE of "
+        f"the `{options.probe.preset}` probe over the {len(data.episodes)} labelled episodes (mean ± SE over "
+        f"folds). Bin and FAST are refitted on the {len(train)} train-split episodes at each rate; each given "
+        "tokenizer is one point at its own rate. Residual-group prefixes of a VQ-VAE / SALT tokenizer are not "
+        "swept: the tokenizer API has no decode from the first k groups; pass tokenizers trained with "
+        "different group counts to see that axis.",
+        "",
+        "| family | setting | bits / timestep | tokens / chunk | held-out L1 | verb MI (bits) |",
+        "|---|---|---|---|---|---|",
+    ]
+    for family, pts in series.items():
+        for p in pts:
+            if "skipped" in p:
+                md.append(f"| {family} | {p['setting']} | - | - | - | skipped: {p['skipped']} |")
+                continue
+            l1 = "-" if p["l1"] is None else f"{p['l1']:.4f}"
+            mi = _pm(p["mi_bits"], p["mi_bits_se"]) if "mi_bits" in p else "-"
+            md.append(f"| {family} | {p['setting']} | {p['bits_per_timestep']:.2f} | {p['tokens_per_chunk']:.2f} | "
+                      f"{l1} | {mi} |")  # fmt: skip
+    if continuous_mi is not None:
+        md.append(
+            f"| continuous (raw actions) | - | - | - | 0 | {_pm(cont['mi_bits'], cont['mi_bits_se'])} |"
+        )
+    md += ["", "![rate-distortion](figures/rate_distortion.png)"]
+    return {"markdown": "\n".join(md), "figures": [fig], "series": series,
+            "continuous_mi_bits": continuous_mi, "label_entropy_bits": h_y}  # fmt: skip
+
+
 # ================================================================================================ co-occurrence
 def plot_cooccurrence(result: dict[str, Any], classes: list[str], title: str, path: Path) -> str:
     """One row per group: P(verb | code) over the used codes, ordered by dominant verb."""

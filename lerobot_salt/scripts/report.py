@@ -59,6 +59,11 @@ class ReportCLIConfig:
     min_class_episodes: int = 5
     # The verb probe: --probe.preset=fast (default here) or paper, and any field of it.
     probe: ProbeConfig = field(default_factory=ProbeConfig)
+    # Rate-distortion sweep: Bin bins per dim and FAST scales, each refitted on the train split.
+    bin_bins: list[int] = field(default_factory=lambda: [4, 16, 64, 256])
+    fast_scales: list[float] = field(default_factory=lambda: [2.0, 10.0, 50.0])
+    # Rate-distortion sweep: probe the verb MI at every rate (false: held-out L1 only, much faster).
+    sweep_probe: bool = True
     # Torch CPU threads (null or 0: auto, lerobot_salt.threads.configure_threads; OMP_NUM_THREADS wins).
     num_threads: int | None = None
 
@@ -69,8 +74,9 @@ class ReportCLIConfig:
     def options(self) -> ReportOptions:
         """The library options."""
         return ReportOptions(
-            sections=list(self.sections), min_class_episodes=self.min_class_episodes, probe=self.probe
-        )
+            sections=list(self.sections), min_class_episodes=self.min_class_episodes, probe=self.probe,
+            bin_bins=list(self.bin_bins), fast_scales=list(self.fast_scales), sweep_probe=self.sweep_probe,
+        )  # fmt: skip
 
 
 @parser.wrap()

@@ -140,6 +140,8 @@ def report_inputs(tmp_path_factory):
 
 # A tiny probe (the fast preset, cut down) keeps the summary section to seconds.
 SMALL_PROBE = ["--probe.d_model=16", "--probe.num_heads=2", "--probe.num_layers=1", "--probe.max_epochs=3"]
+# A one-point rate sweep without its probes.
+SHORT_SWEEP = ["--bin_bins=[4]", "--fast_scales=[]", "--sweep_probe=false"]
 
 
 def _run(monkeypatch, root, tokenizers, out, *extra):
@@ -159,10 +161,10 @@ def test_report_cli_layout_numbers_and_resume(report_inputs, tmp_path, monkeypat
 
     root, toks, _ = report_inputs
     out = tmp_path / "report"
-    payload = _run(monkeypatch, root, toks, out)
+    payload = _run(monkeypatch, root, toks, out, *SHORT_SWEEP)
     assert (out / "report.md").is_file() and json.loads((out / "report.json").read_text()) == payload
     figures = ["confusion_bin.png", "confusion_continuous.png", "confusion_vq.png", "cooccurrence_bin.png",
-               "cooccurrence_vq.png"]  # fmt: skip
+               "cooccurrence_vq.png", "rate_distortion.png"]  # fmt: skip
     assert sorted(p.name for p in (out / "figures").iterdir()) == sorted(figures)
     assert all(p.stat().st_size > 5000 for p in (out / "figures").iterdir())
     co = payload["sections"]["cooccurrence"]
@@ -197,11 +199,17 @@ def test_report_cli_layout_numbers_and_resume(report_inputs, tmp_path, monkeypat
     # Resume: the finished section file is reused as is (not rewritten); another tokenizer set recomputes it.
     assert md.index("## Summary") < md.index("## Code-verb co-occurrence")
     sections = sorted((out / "sections").iterdir())
-    assert [p.name for p in sections] == ["cooccurrence.json", "summary.json"]
+    assert [p.name for p in sections] == [
+        "cooccurrence.json",
+        "parts",
+        "rate_distortion.json",
+        "summary.json",
+    ]
+    sections = [p for p in sections if p.is_file()]
     before = [(p.stat().st_mtime_ns, p.read_text()) for p in sections]
-    assert _run(monkeypatch, root, toks, out) == payload
+    assert _run(monkeypatch, root, toks, out, *SHORT_SWEEP) == payload
     assert [(p.stat().st_mtime_ns, p.read_text()) for p in sections] == before
-    again = _run(monkeypatch, root, toks[:1], out)
+    again = _run(monkeypatch, root, toks[:1], out, *SHORT_SWEEP)
     assert list(again["sections"]["cooccurrence"]["tokenizers"]) == ["vq"]
     assert again["sections"]["cooccurrence"]["mcnemar"] == []
 
@@ -237,7 +245,7 @@ def test_report_bad_inputs(report_inputs, tmp_path, monkeypatch):
         raw["episodes"][k] = "wipe"
     raw["classes"].append("wipe")
     path.write_text(json.dumps(raw))
-    payload = _run(monkeypatch, thin, [], tmp_path / "o5")
+    payload = _run(monkeypatch, thin, [], tmp_path / "o5", *SHORT_SWEEP)
     assert payload["dataset"]["dropped_classes"] == {"wipe": 3} and payload["dataset"]["episodes"] == 27
     md = (tmp_path / "o5" / "report.md").read_text()
     assert "wipe (3)" in md and "Skipped: no tokenizer given" in md
@@ -288,3 +296,70 @@ def test_summary_section_numbers(report_inputs, tmp_path, monkeypatch):
     assert rows["bin"]["probe"]["confusion"] == direct.confusion
     md = (tmp_path / "r" / "report.md").read_text()
     assert "| continuous (raw actions) | - | - |" in md and "`fast` preset" in md
+
+
+def _bin_l1_by_hand(root, episode_indices, n_bins, stats) -> float:
+    """Mean |bin center - x| over the real steps of the episodes, x normalized with ``stats`` (gripper exact)."""
+    import torch
+
+    from lerobot_salt.data.reading import load_episodes
+    from lerobot_salt.tokenizers.chunking import chunk_episode
+    from lerobot_salt.tokenizers.normalization import normalize_actions
+
+    err, n = 0.0, 0
+    for ep in load_episodes("local/report_test", root, episodes=episode_indices):
+        chunks, step = chunk_episode(ep.actions, 8)
+        x = normalize_actions(torch.from_numpy(chunks), stats).clamp(-1, 1).numpy()[step]  # (steps, 7)
+        rec = -1 + (2 * np.clip(np.floor((x + 1) * n_bins / 2), 0, n_bins - 1) + 1) / n_bins
+        rec[:, 6] = np.sign(x[:, 6])
+        err += float(np.abs(rec - x).sum())
+        n += x.size
+    return err / n
+
+
+def test_rate_distortion_refits_on_the_train_split_and_resumes_by_point(report_inputs, tmp_path, monkeypatch):
+    from lerobot_salt.data.reading import episode_instructions, load_episodes, split_episodes
+    from lerobot_salt.tokenizers import FastConfig, compute_action_stats
+    from lerobot_salt.tokenizers.training import fit_tokenizer
+
+    root, toks, _ = report_inputs
+    out = tmp_path / "r"
+    args = ["--sections=[rate_distortion]", "--bin_bins=[2,8]", "--fast_scales=[4]", "--sweep_probe=false",
+            "--dataset.val_fraction=0.2"]  # fmt: skip
+    payload = _run(monkeypatch, root, toks, out, *args)
+    sec = payload["sections"]["rate_distortion"]
+    assert list(sec["series"]) == ["bin (refit)", "fast (refit)", "vq", "bin"]
+    train, held = split_episodes(sorted(episode_instructions(root)), 0.2, 42)
+    train_eps = load_episodes("local/report_test", root, episodes=train)
+    stats = compute_action_stats(np.concatenate([ep.actions for ep in train_eps]))
+    bins = sec["series"]["bin (refit)"]
+    assert [p["setting"] for p in bins] == ["bins=2", "bins=8"]
+    assert [p["bits_per_timestep"] for p in bins] == pytest.approx([56 * 1 / 8, 56 * 3 / 8])
+    for p, k in zip(bins, (2, 8), strict=True):
+        assert p["l1"] == pytest.approx(_bin_l1_by_hand(root, held, k, stats), rel=1e-5)
+    assert bins[0]["l1"] > bins[1]["l1"] and "mi_bits" not in bins[0]
+    # FAST at scale 4 fitted on the train split's chunks: the same rate as fitting it here.
+    fast = FastConfig(scale=4.0).build(stats)
+    fit_tokenizer(fast, train_eps)
+    assert sec["series"]["fast (refit)"][0]["tokens_per_chunk"] == pytest.approx(fast.tokens_per_chunk)
+    assert (out / "figures" / "rate_distortion.png").stat().st_size > 10000
+    # Interrupted after its points: a rerun reuses every finished point (sections/parts/), same numbers.
+    parts = sorted((out / "sections" / "parts" / "rate_distortion").iterdir())
+    assert [p.name for p in parts] == ["bin_bins2.json", "bin_bins8.json", "fast_scale4.json", "given_bin.json",
+                                       "given_vq.json"]  # fmt: skip
+    stamps = [p.stat().st_mtime_ns for p in parts]
+    (out / "sections" / "rate_distortion.json").unlink()
+    assert _run(monkeypatch, root, toks, out, *args) == payload
+    assert [p.stat().st_mtime_ns for p in parts] == stamps
+
+
+@pytest.mark.slow
+def test_rate_distortion_mi_matches_the_summary_reference(report_inputs, tmp_path, monkeypatch):
+    root, toks, _ = report_inputs
+    payload = _run(monkeypatch, root, toks[1:], tmp_path / "r", "--sections=[summary,rate_distortion]",
+                   "--bin_bins=[8]", "--fast_scales=[]")  # fmt: skip
+    summary, rates = payload["sections"]["summary"]["rows"], payload["sections"]["rate_distortion"]
+    # The same probe on the same episodes and inputs gives the same numbers in both sections.
+    assert rates["continuous_mi_bits"] == summary["continuous"]["probe"]["mutual_information_bits"]
+    assert rates["series"]["bin"][0]["mi_bits"] == summary["bin"]["probe"]["mutual_information_bits"]
+    assert rates["label_entropy_bits"] == pytest.approx(np.log2(3))  # 10 episodes of each of 3 verbs
