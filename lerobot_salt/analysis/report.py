@@ -41,7 +41,7 @@ from lerobot_salt.tokenizers.base import ActionTokenizer, file_sha256
 logger = logging.getLogger(__name__)
 
 # Report sections in the order report.md shows them (the summary table, paper Table 3 shape, comes first).
-SECTION_ORDER = ("summary", "rate_distortion", "cooccurrence")
+SECTION_ORDER = ("summary", "rate_distortion", "cooccurrence", "signatures")
 SECTION_TITLES = {
     "summary": "Summary",
     "rate_distortion": "Rate-distortion sweep",

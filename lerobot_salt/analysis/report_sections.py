@@ -345,3 +345,81 @@ def section_cooccurrence(data: ReportData, options: ReportOptions, figures: Path
 def _lookup_json(look: dict[str, Any]) -> dict[str, Any]:
     return {"accuracy": look["accuracy"], "accuracy_se": look["accuracy_se"], "folds": look["folds"],
             "coverage": look["coverage"], "correct": look["correct"].astype(int).tolist()}  # fmt: skip
+
+
+# ================================================================================================ signatures
+def plot_signatures(d: np.ndarray, classes: list[str], path: Path) -> str:
+    """The verb x feature grid of Cohen's d (clipped to +-3), features grouped by family."""
+    from lerobot_salt.analysis.report_signatures import FEATURE_NAMES
+
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(2 + 0.32 * len(FEATURE_NAMES), 1.2 + 0.3 * len(classes)))
+    im = ax.imshow(np.clip(np.nan_to_num(d), -3, 3), cmap="RdBu_r", vmin=-3, vmax=3, aspect="auto")
+    ax.set_xticks(range(len(FEATURE_NAMES)), FEATURE_NAMES, rotation=70, ha="right", fontsize=7)
+    ax.set_yticks(range(len(classes)), classes, fontsize=7)
+    fig.colorbar(im, ax=ax, shrink=0.8, label="Cohen's d (verb vs rest)")
+    ax.set_title("Motion signatures", fontsize=10)
+    return _save(fig, path)
+
+
+def section_signatures(data: ReportData, options: ReportOptions, figures: Path) -> dict[str, Any]:
+    """One-vs-rest Cohen's d per (verb, feature); each verb's top 3; the same on each tokenizer's reconstruction."""
+    from scipy.stats import pearsonr
+
+    from lerobot_salt.analysis.report_signatures import (
+        FEATURE_NAMES,
+        FEATURES,
+        cohens_d_one_vs_rest,
+        episode_reconstructions,
+        feature_matrix,
+        top_features,
+    )
+
+    d_dim = int(data.episodes[0].actions.shape[1])
+    if d_dim != 7:
+        raise SectionSkippedError(
+            f"the motion features read BridgeV2's 7-D actions (xyz, roll/pitch/yaw deltas, gripper); this "
+            f"dataset's actions have dimension {d_dim}"
+        )
+    y = len(data.classes)
+    d = cohens_d_one_vs_rest(feature_matrix([ep.actions for ep in data.episodes]), data.labels, y)
+    top = top_features(d)
+    recon = {}
+    for name, tok in tqdm(data.tokenizers.items(), desc="signatures of reconstructions", unit="tok"):
+        dr = cohens_d_one_vs_rest(feature_matrix(episode_reconstructions(tok, data.episodes)), data.labels, y)
+        ok = np.isfinite(d) & np.isfinite(dr)
+        r = float(pearsonr(d[ok], dr[ok]).statistic) if ok.sum() > 2 else None
+        kept = [len(set(t) & set(tr)) for t, tr in zip(top, top_features(dr), strict=True)]
+        recon[name] = {"cohens_d": np.where(np.isfinite(dr), dr, None).tolist(), "pearson_r": r,
+                       "mean_abs_diff": float(np.abs(d[ok] - dr[ok]).mean()) if ok.any() else None,
+                       "top3_kept": kept}  # fmt: skip
+    fig = plot_signatures(d, data.classes, figures / "signatures.png")
+    families = sorted({f for f, _ in FEATURES}, key=[f for f, _ in FEATURES].index)
+    md = [
+        f"{len(FEATURE_NAMES)} interpretable trajectory features in {len(families)} families ({', '.join(families)}; "
+        "`lerobot_salt.analysis.report_signatures`, this project's set after the paper's appendix) of each "
+        "episode's raw actions; Cohen's d of each verb's episodes against all others (pooled SD). Each verb's "
+        "three features of largest |d|:",
+        "",
+        "| verb | episodes | 1st | 2nd | 3rd |",
+        "|---|---|---|---|---|",
+    ]
+    counts = np.bincount(data.labels, minlength=y)
+    for c, cls in enumerate(data.classes):
+        cells = [f"{FEATURE_NAMES[i]} ({d[c, i]:+.2f})" for i in top[c]] + ["-"] * (3 - len(top[c]))
+        md.append(f"| {cls} | {counts[c]} | " + " | ".join(cells) + " |")
+    md += ["", "![motion signatures](figures/signatures.png)"]
+    if recon:
+        md += ["", "The same on each tokenizer's reconstructions (encode -> decode of every chunk): Pearson r and "
+               "mean |difference| of the d grids, and how many of each verb's top 3 stay in its top 3.", "",
+               "| tokenizer | r | mean abs diff of d | top-3 kept (mean of 3) |", "|---|---|---|---|"]  # fmt: skip
+        for name, rr in recon.items():
+            r = "-" if rr["pearson_r"] is None else f"{rr['pearson_r']:.3f}"
+            diff = "-" if rr["mean_abs_diff"] is None else f"{rr['mean_abs_diff']:.3f}"
+            md.append(f"| {name} | {r} | {diff} | {np.mean(rr['top3_kept']):.2f} |")
+    return {
+        "markdown": "\n".join(md), "figures": [fig], "features": list(FEATURE_NAMES),
+        "cohens_d": np.where(np.isfinite(d), d, None).tolist(),
+        "top3": {cls: [FEATURE_NAMES[i] for i in top[c]] for c, cls in enumerate(data.classes)},
+        "reconstructions": recon,
+    }  # fmt: skip

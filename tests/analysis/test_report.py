@@ -164,7 +164,7 @@ def test_report_cli_layout_numbers_and_resume(report_inputs, tmp_path, monkeypat
     payload = _run(monkeypatch, root, toks, out, *SHORT_SWEEP)
     assert (out / "report.md").is_file() and json.loads((out / "report.json").read_text()) == payload
     figures = ["confusion_bin.png", "confusion_continuous.png", "confusion_vq.png", "cooccurrence_bin.png",
-               "cooccurrence_vq.png", "rate_distortion.png"]  # fmt: skip
+               "cooccurrence_vq.png", "rate_distortion.png", "signatures.png"]  # fmt: skip
     assert sorted(p.name for p in (out / "figures").iterdir()) == sorted(figures)
     assert all(p.stat().st_size > 5000 for p in (out / "figures").iterdir())
     co = payload["sections"]["cooccurrence"]
@@ -197,14 +197,14 @@ def test_report_cli_layout_numbers_and_resume(report_inputs, tmp_path, monkeypat
     md = (out / "report.md").read_text()
     assert "## Code-verb co-occurrence" in md and "figures/cooccurrence_vq.png" in md and "| g3 |" in md
     # Resume: the finished section file is reused as is (not rewritten); another tokenizer set recomputes it.
-    assert md.index("## Summary") < md.index("## Code-verb co-occurrence")
+    assert md.index("## Summary") < md.index("## Code-verb co-occurrence") < md.index("## Motion signatures")
+    sig = payload["sections"]["signatures"]
+    assert sorted(sig["top3"]) == sorted(classes) and all(len(v) == 3 for v in sig["top3"].values())
+    assert list(sig["reconstructions"]) == ["vq", "bin"]
     sections = sorted((out / "sections").iterdir())
     assert [p.name for p in sections] == [
-        "cooccurrence.json",
-        "parts",
-        "rate_distortion.json",
-        "summary.json",
-    ]
+        "cooccurrence.json", "parts", "rate_distortion.json", "signatures.json", "summary.json"
+    ]  # fmt: skip
     sections = [p for p in sections if p.is_file()]
     before = [(p.stat().st_mtime_ns, p.read_text()) for p in sections]
     assert _run(monkeypatch, root, toks, out, *SHORT_SWEEP) == payload
@@ -363,3 +363,60 @@ def test_rate_distortion_mi_matches_the_summary_reference(report_inputs, tmp_pat
     assert rates["continuous_mi_bits"] == summary["continuous"]["probe"]["mutual_information_bits"]
     assert rates["series"]["bin"][0]["mi_bits"] == summary["bin"]["probe"]["mutual_information_bits"]
     assert rates["label_entropy_bits"] == pytest.approx(np.log2(3))  # 10 episodes of each of 3 verbs
+
+
+# ================================================================================================ signatures
+def test_motion_features_of_a_hand_built_episode():
+    from lerobot_salt.analysis.report_signatures import FEATURE_NAMES, motion_features
+
+    a = np.zeros((4, 7))
+    a[:, :3] = [[1, 0, 0], [1, 0, 0], [0, 0, 1], [0, 0, -1]]
+    a[:, 5] = [0.1, 0.1, 0.0, -0.3]  # yaw
+    a[:, 6] = [1, 0, 0, 1]  # open, closed, closed, open
+    # jerk: second differences of xyz (-1, 0, 1) and (1, 0, -3) -> mean L1 norm (2 + 4) / 2 = 3
+    f = dict(zip(FEATURE_NAMES, motion_features(a), strict=True))
+    expect = {
+        "net_dx": 2, "net_dy": 0, "net_dz": 0, "net_distance": 2, "path_length": 4, "straightness": 0.5,
+        "mean_speed": 1, "peak_speed": 1, "peak_time": 0, "speed_cv": 0, "max_height": 1, "min_height": 0,
+        "height_range": 1, "net_roll": 0, "net_pitch": 0, "net_yaw": -0.1, "rotation_path": 0.5,
+        "closed_fraction": 0.5, "transitions": 2, "first_close_time": 1 / 3, "ends_open": 1, "heading_cos": 1,
+        "heading_sin": 0, "vertical_share": 0, "duration": 4, "pause_fraction": 0, "mean_abs_jerk": 3,
+        "active_time_center": 0.5,
+    }  # fmt: skip
+    assert set(expect) == set(FEATURE_NAMES)
+    for k, v in expect.items():
+        assert f[k] == pytest.approx(v, abs=1e-6), k
+
+
+def test_cohens_d_one_vs_rest_and_top_features():
+    from lerobot_salt.analysis.report_signatures import cohens_d_one_vs_rest, top_features
+
+    # feature 0: class 0 = [1, 2, 3] vs rest [4, 5, 6, 7] -> d = -3.5 / sqrt((2 * 1 + 3 * 5/3) / 5) = -2.958;
+    # feature 1: constant -> undefined; feature 2: class 0 = [0, 0, 1] vs [0, 0, 0, 1] -> small.
+    x = np.array([[1, 5, 0], [2, 5, 0], [3, 5, 1], [4, 5, 0], [5, 5, 0], [6, 5, 0], [7, 5, 1]], dtype=float)
+    y = np.array([0, 0, 0, 1, 1, 2, 2])
+    d = cohens_d_one_vs_rest(x, y, 3)
+    assert d[0, 0] == pytest.approx(-3.5 / np.sqrt(1.4))
+    assert np.isnan(d[:, 1]).all()
+    assert top_features(d, 3)[0] == [0, 2]  # the NaN feature is never chosen
+    assert d[1, 0] == pytest.approx(
+        (4.5 - 19 / 5) / np.sqrt((1 * 0.5 + 4 * np.var([1, 2, 3, 6, 7], ddof=1)) / 5)
+    )
+
+
+def test_reconstructions_follow_the_episode_within_a_bin(report_inputs):
+    from lerobot_salt.analysis.report_signatures import episode_reconstructions
+    from lerobot_salt.data.reading import load_episodes
+    from lerobot_salt.tokenizers import ActionTokenizer
+
+    root, toks, _ = report_inputs
+    tok = ActionTokenizer.from_pretrained(toks[1])  # 8 bins
+    episodes = load_episodes("local/report_test", root, episodes=[0, 1, 2])
+    rec = episode_reconstructions(tok, episodes)
+    q01, q99 = tok.stats.q01.numpy(), tok.stats.q99.numpy()
+    for ep, r in zip(episodes, rec, strict=True):
+        assert r.shape == ep.actions.shape
+        x = np.clip(ep.actions, q01, q99)
+        # within half a bin: 1/8 normalized units, (q99 - q01) / 2 raw units per normalized unit
+        assert (np.abs(r - x)[:, :6] <= (q99 - q01)[:6] / 16 + 1e-5).all()
+        assert np.array_equal(r[:, 6], ep.actions[:, 6])  # the binary gripper comes back exactly
