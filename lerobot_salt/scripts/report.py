@@ -20,81 +20,52 @@ from pathlib import Path
 from lerobot.configs import parser
 from lerobot.utils.utils import init_logging
 
-from lerobot_salt.analysis.probes import ProbeConfig
-from lerobot_salt.analysis.report import SECTION_ORDER, ReportOptions, check_output_dir, prepare, run_report
+from lerobot_salt.analysis.report import ReportOptions, check_output_dir, prepare, run_report
 from lerobot_salt.data.reading import check_dataset_dir
 from lerobot_salt.scripts import run_cli
+from lerobot_salt.scripts.probe import ProbeDatasetConfig
 from lerobot_salt.threads import configure_threads
 
 
 @dataclass
-class ReportDatasetConfig:
-    """The labelled dataset (``split`` as in ``lerobot-salt-probe``; the held-out split also scores recon)."""
+class ReportCLIConfig(ReportOptions):
+    """Options of ``lerobot-salt-report``: the dataset, the tokenizers, where to write, and :class:`ReportOptions`.
 
-    # Dataset repo id (any name for a local dataset given by root).
-    repo_id: str = "local/dataset"
-    # Dataset folder holding meta/info.json and meta/verb_labels.json.
-    root: str | None = None
-    # The action feature.
-    action_key: str = "action"
-    # Which labelled episodes the verb analyses use: all, or the heldout / train side of the by-episode split.
-    split: str = "all"
-    # The by-episode split of lerobot-salt-train-tokenizer (reconstruction is scored on its held-out side).
-    val_fraction: float = 0.1
-    split_seed: int = 42
+    ``--dataset.split`` picks the labelled episodes the verb analyses use (as ``lerobot-salt-probe``);
+    ``--dataset.val_fraction`` / ``--dataset.split_seed`` give the by-episode split of
+    ``lerobot-salt-train-tokenizer``, whose held-out side scores reconstruction and whose train side refits the
+    rate sweep's Bin / FAST. The probe defaults to the ``fast`` preset here (``--probe.preset=paper``).
+    """
 
-
-@dataclass
-class ReportCLIConfig:
-    """Options of ``lerobot-salt-report``."""
-
-    dataset: ReportDatasetConfig = field(default_factory=ReportDatasetConfig)
+    dataset: ProbeDatasetConfig = field(default_factory=ProbeDatasetConfig)
     # Saved tokenizers (directories or Hub repo ids), one chunk size and the dataset's action dimension.
     tokenizers: list[str] = field(default_factory=list)
     # Where report.md, report.json, figures/ and sections/ go (new, empty, or an earlier report to resume).
     output_dir: Path | None = None
-    # Sections to run (default: all of them).
-    sections: list[str] = field(default_factory=lambda: list(SECTION_ORDER))
-    # Classes with fewer episodes are dropped (and listed in the report).
-    min_class_episodes: int = 5
-    # The verb probe: --probe.preset=fast (default here) or paper, and any field of it.
-    probe: ProbeConfig = field(default_factory=ProbeConfig)
-    # Rate-distortion sweep: Bin bins per dim and FAST scales, each refitted on the train split.
-    bin_bins: list[int] = field(default_factory=lambda: [4, 16, 64, 256])
-    fast_scales: list[float] = field(default_factory=lambda: [2.0, 10.0, 50.0])
-    # Rate-distortion sweep: probe the verb MI at every rate (false: held-out L1 only, much faster).
-    sweep_probe: bool = True
     # Torch CPU threads (null or 0: auto, lerobot_salt.threads.configure_threads; OMP_NUM_THREADS wins).
     num_threads: int | None = None
 
     def __post_init__(self) -> None:
+        super().__post_init__()
         if self.dataset.root is None or self.output_dir is None:
             raise ValueError("--dataset.root and --output_dir are required")
-
-    def options(self) -> ReportOptions:
-        """The library options."""
-        return ReportOptions(
-            sections=list(self.sections), min_class_episodes=self.min_class_episodes, probe=self.probe,
-            bin_bins=list(self.bin_bins), fast_scales=list(self.fast_scales), sweep_probe=self.sweep_probe,
-        )  # fmt: skip
 
 
 @parser.wrap()
 def report(cfg: ReportCLIConfig) -> dict:
     """Prepare, run (or resume) the sections, write the report; returns report.json's payload."""
     configure_threads(cfg.num_threads, "small")
-    options = cfg.options()
     d = cfg.dataset
     check_dataset_dir(d.root)
     check_output_dir(Path(cfg.output_dir))
     data = prepare(
-        d.repo_id, d.root, cfg.tokenizers, options, d.action_key, d.split, d.val_fraction, d.split_seed
+        d.repo_id, d.root, cfg.tokenizers, cfg, d.action_key, d.split, d.val_fraction, d.split_seed
     )
     logging.info(
         "report on %d labelled episodes, %d classes, %d tokenizers; sections %s",
-        len(data.episodes), len(data.classes), len(data.tokenizers), options.sections,
+        len(data.episodes), len(data.classes), len(data.tokenizers), cfg.sections,
     )  # fmt: skip
-    payload = run_report(data, options, Path(cfg.output_dir))
+    payload = run_report(data, cfg, Path(cfg.output_dir))
     logging.info("report -> %s", Path(cfg.output_dir) / "report.md")
     return payload
 
