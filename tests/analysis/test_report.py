@@ -420,3 +420,26 @@ def test_reconstructions_follow_the_episode_within_a_bin(report_inputs):
         # within half a bin: 1/8 normalized units, (q99 - q01) / 2 raw units per normalized unit
         assert (np.abs(r - x)[:, :6] <= (q99 - q01)[:6] / 16 + 1e-5).all()
         assert np.array_equal(r[:, 6], ep.actions[:, 6])  # the binary gripper comes back exactly
+
+
+def test_cooccurrence_of_a_variable_length_tokenizer_counts_every_real_token(report_inputs):
+    """FAST: one group of all ids, one count per real token; prefix 1 is that group's lookup."""
+    from lerobot_salt.analysis.report_cooccurrence import analyse_tokenizer, episode_codes
+    from lerobot_salt.data.reading import load_episodes
+    from lerobot_salt.tokenizers import FastConfig, compute_action_stats
+    from lerobot_salt.tokenizers.training import fit_tokenizer
+
+    root, _, _ = report_inputs
+    episodes = load_episodes("local/report_test", root)
+    fast = FastConfig(scale=4.0).build(compute_action_stats(np.concatenate([ep.actions for ep in episodes])))
+    fit_tokenizer(fast, episodes)
+    labels = np.arange(len(episodes)) % 3
+    res = analyse_tokenizer(fast, episodes, labels, ["a", "b", "c"])
+    ids, mask, ep_of = episode_codes(fast, episodes)
+    assert not mask.all()  # variable length: some chunks are padded
+    (group,) = res["groups"]
+    assert group["name"] == "all"
+    per_class = [int(mask[labels[ep_of] == c].sum()) for c in range(3)]
+    assert group["counts"].sum(1).tolist() == per_class
+    assert len(res["prefixes"]) == 1
+    assert res["prefixes"][0]["lookup"]["accuracy"] == group["lookup"]["accuracy"]
