@@ -223,8 +223,16 @@ class TokenizerConfig(draccus.ChoiceRegistry):
     action_dim: int = 7
     # Dimensions that are binary gripper signals (thresholded at raw 0.5, never binned or regressed).
     gripper_dims: list[int] = field(default_factory=lambda: [6])
+    # Normalization bounds: the per-dim quantiles q and 1 - q of the training actions map to -1 / +1 and
+    # anything beyond is clipped (0.01: OpenVLA / miniVLA's q01 / q99; 0: min / max, the training data is
+    # never clipped). Used when the statistics are computed; artifacts saved without the field used 0.01.
+    stats_quantile: float = 0.01
 
     def __post_init__(self) -> None:
+        if not 0.0 <= self.stats_quantile < 0.5:
+            raise ValueError(
+                f"stats_quantile must be in [0, 0.5) (0.01: q01/q99, 0: min/max), got {self.stats_quantile}"
+            )
         if self.chunk_size < 1 or self.action_dim < 1:
             raise ValueError(
                 f"chunk_size and action_dim must be >= 1, got {self.chunk_size} and {self.action_dim}"

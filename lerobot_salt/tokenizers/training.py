@@ -511,7 +511,9 @@ def learning_rate(cfg: TrainTokenizerConfig, step: int) -> float:
 def build_tokenizer(cfg: TrainTokenizerConfig, train_episodes: Sequence[Episode]) -> ActionTokenizer:
     """The tokenizer of ``cfg.tokenizer.type`` with statistics of the train episodes' raw actions."""
     stats = compute_action_stats(
-        np.concatenate([ep.actions for ep in train_episodes]), gripper_dims=tuple(cfg.tokenizer.gripper_dims)
+        np.concatenate([ep.actions for ep in train_episodes]),
+        gripper_dims=tuple(cfg.tokenizer.gripper_dims),
+        quantile=cfg.tokenizer.stats_quantile,
     )
     return cfg.tokenizer.build(stats)
 

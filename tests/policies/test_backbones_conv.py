@@ -11,6 +11,7 @@ from lerobot_salt.policies.salt_minivla.backbones import (
     build_small_resnet_tower,
     build_vision_tower,
     resolve_vision_backbone,
+    sincos_2d,
 )
 from tests.policies.conftest import fixed_batch, make_tiny_policy
 
@@ -32,7 +33,9 @@ def test_resnet_reads_the_second_to_last_stage_as_row_major_tokens(resnet_dir):
         feats = encoder(images)
         fmap = tower(pixel_values=(images - 0.5) / 0.25, output_hidden_states=True).hidden_states[-1]
     assert fmap.shape == (2, 64, 8, 8)
-    torch.testing.assert_close(feats[:, 8 * 3 + 5], fmap[:, :, 3, 5])  # token k = map cell (k // 8, k % 8)
+    # Token k = map cell (k // 8, k % 8) plus that cell's position code.
+    pos = sincos_2d(8, 8, 64)
+    torch.testing.assert_close(feats[:, 8 * 3 + 5], fmap[:, :, 3, 5] + pos[8 * 3 + 5])
     # A local change of the image moves only the tokens whose receptive field holds it.
     moved = images.clone()
     moved[:, :, :8, :8] = 1.0
@@ -65,3 +68,17 @@ def test_a_policy_on_a_resnet_tower_trains_and_reloads(
     loaded = type(policy).from_pretrained(tmp_path / "ckpt").eval()
     with torch.no_grad():
         torch.testing.assert_close(loaded.predict_action_chunk(batch), chunk)
+
+
+def test_sincos_2d_codes_rows_and_columns():
+    pos = sincos_2d(4, 6, 8)  # 2 frequencies per half: [sin r, sin r/10, cos r, cos r/10 | same for columns]
+    assert pos.shape == (24, 8)
+    torch.testing.assert_close(
+        pos[6 * 2 + 3, :4], torch.cat([torch.tensor([2.0, 0.2]).sin(), torch.tensor([2.0, 0.2]).cos()])
+    )
+    torch.testing.assert_close(
+        pos[6 * 2 + 3, 4:], torch.cat([torch.tensor([3.0, 0.3]).sin(), torch.tensor([3.0, 0.3]).cos()])
+    )
+    assert len({tuple(row.tolist()) for row in pos}) == 24  # every cell has its own code
+    with pytest.raises(ValueError, match="divisible by 4"):
+        sincos_2d(2, 2, 6)

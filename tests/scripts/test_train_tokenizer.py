@@ -6,6 +6,7 @@ import stat
 import sys
 from pathlib import Path
 
+import draccus
 import pytest
 import torch
 from safetensors.torch import load_file
@@ -414,3 +415,25 @@ def test_help_renders(monkeypatch, capsys):
     assert exit_info.value.code == 0
     out = capsys.readouterr().out
     assert "--dataset.root" in out and "--tokenizer.latent_dim" in out and "--resume" in out
+
+
+def test_stats_quantile_zero_bounds_the_normalization_by_min_max(dataset_root, tmp_path, monkeypatch):
+    out = tmp_path / "minmax"
+    data = ["--dataset.repo_id=local/bridge_like", f"--dataset.root={dataset_root}", f"--output_dir={out}"]
+    cli(monkeypatch, *data, "--tokenizer.type=bin", "--tokenizer.n_bins=32", "--tokenizer.stats_quantile=0")
+    tok = ActionTokenizer.from_pretrained(out / "tokenizer")
+    assert tok.config.stats_quantile == 0.0
+    ds = training.TokenizerDatasetConfig("local/bridge_like", str(dataset_root))
+    cfg = training.TrainTokenizerConfig(dataset=ds, output_dir=tmp_path / "unused")
+    train, _ = training.prepare_data(cfg)  # the same by-episode split the CLI fitted on
+    acts = torch.cat([torch.as_tensor(ep.actions) for ep in train]).double()
+    torch.testing.assert_close(tok.stats.q01[:6].double(), acts[:, :6].min(0).values, rtol=1e-6, atol=1e-7)
+    torch.testing.assert_close(tok.stats.q99[:6].double(), acts[:, :6].max(0).values, rtol=1e-6, atol=1e-7)
+    # An artifact written before the field existed loads with the q01 / q99 bounds it was made with.
+    raw = json.loads((out / "tokenizer" / "tokenizer_config.json").read_text())
+    raw.pop("stats_quantile")
+    (out / "tokenizer" / "tokenizer_config.json").write_text(json.dumps(raw))
+    assert ActionTokenizer.from_pretrained(out / "tokenizer").config.stats_quantile == 0.01
+    with pytest.raises(draccus.utils.ParsingError) as err:
+        cli(monkeypatch, *data, "--tokenizer.type=bin", "--tokenizer.stats_quantile=0.5", "--overwrite=true")
+    assert "stats_quantile must be in [0, 0.5)" in str(err.value.__cause__ or err.value)

@@ -138,8 +138,10 @@ def build_lm(name: str, record: dict[str, Any], load_weights: bool) -> PreTraine
 class VisionEncoder(nn.Module):
     """One or more vision towers: images in [0, 1] -> fused patch features (B, N, C).
 
-    A ViT's patch tokens are its features; a convolutional tower's (B, C, h, w) feature map is read as h * w
-    tokens in row-major order (the LM's positions then say where each one is).
+    A ViT's patch tokens are its features (they carry the ViT's own position embeddings). A convolutional
+    tower's (B, C, h, w) feature map is read as h * w tokens in row-major order, plus a fixed 2-D sin-cos code
+    of each cell's (row, column) (:func:`sincos_2d`, as DETR adds to its ResNet features): convolutions are
+    translation-equivariant, so without it a token says what is there but not where.
     """
 
     def __init__(self, towers: list[PreTrainedModel], records: list[dict[str, Any]]):
@@ -160,7 +162,12 @@ class VisionEncoder(nn.Module):
             p = getattr(tower.config, "patch_size", None)
             if p is None:  # convolutional: the feature map's size, from one forward pass of a blank image
                 with torch.no_grad():
-                    counts.append(self._tokens(tower, torch.zeros(1, 3, h, w, dtype=PARAM_DTYPE)).shape[1])
+                    fmap = tower(
+                        pixel_values=torch.zeros(1, 3, h, w, dtype=PARAM_DTYPE), output_hidden_states=True
+                    )
+                _, c, fh, fw = fmap.hidden_states[-1].shape
+                self.register_buffer(f"pos_{len(counts)}", sincos_2d(fh, fw, c), persistent=False)
+                counts.append(fh * fw)
                 continue
             if h % p or w % p:
                 raise ValueError(f"vision tower input {h}x{w} is not a multiple of its patch size {p}")
@@ -187,8 +194,29 @@ class VisionEncoder(nn.Module):
                 x = F.interpolate(x, size=size, mode="bilinear", align_corners=False, antialias=True)
             x = (x - getattr(self, f"mean_{i}")) / getattr(self, f"std_{i}")  # (B, 3, h, w)
             hidden = self._tokens(tower, x)  # (B, prefix + N, C_i)
+            pos = getattr(self, f"pos_{i}", None)
+            if pos is not None:  # a conv tower's tokens: add where each cell is
+                hidden = hidden + pos.to(hidden.dtype)
             feats.append(hidden[:, hidden.shape[1] - self.num_patches :])  # (B, N, C_i): patch tokens only
         return torch.cat(feats, dim=-1)  # (B, N, C)
+
+
+def sincos_2d(height: int, width: int, channels: int) -> torch.Tensor:
+    """Fixed 2-D sin-cos position code (height * width, channels) of a feature map's cells, row-major.
+
+    Rows fill the first half of the channels and columns the second, each as sines then cosines of
+    ``channels / 4`` geometric frequencies.
+    """
+    if channels % 4:
+        raise ValueError(f"a 2-D sin-cos position code needs channels divisible by 4, got {channels}")
+    freqs = 1.0 / (100.0 ** (torch.arange(channels // 4, dtype=torch.float64) / (channels // 4)))
+    rows, cols = torch.meshgrid(torch.arange(height), torch.arange(width), indexing="ij")
+
+    def code(pos: torch.Tensor) -> torch.Tensor:
+        angles = pos.reshape(-1, 1).double() * freqs  # (h * w, C / 4)
+        return torch.cat([angles.sin(), angles.cos()], dim=1)
+
+    return torch.cat([code(rows), code(cols)], dim=1).to(PARAM_DTYPE)  # (h * w, C)
 
 
 def _width(config: PretrainedConfig) -> int:
