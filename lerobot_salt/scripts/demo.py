@@ -129,6 +129,8 @@ class DemoTokenizersConfig:
     fast_target_tokens_per_chunk: float = 7.0
     # Seed of VQ-VAE and SALT (same for both).
     seed: int = 1000
+    # Normalization bounds of all four: per-dim quantile q and 1 - q (0.01: q01 / q99, the paper's; 0: min / max).
+    stats_quantile: float = 0.01
 
 
 @dataclass
@@ -264,14 +266,17 @@ def tokenizer_configs(cfg: DemoConfig) -> dict[str, TrainTokenizerConfig]:
         "lr_decay_steps": t.steps, "seed": t.seed, "log_freq": max(1, t.steps // 5), "eval_freq": 0,
         "save_freq": 0,
     }  # fmt: skip
+    bounds = {"stats_quantile": t.stats_quantile}
     tokenizers = {
-        "bin": BinConfig(n_bins=t.n_bins),
+        "bin": BinConfig(n_bins=t.n_bins, **bounds),
         "fast": FastConfig(
-            vocab_size=t.fast_vocab_size, target_tokens_per_chunk=t.fast_target_tokens_per_chunk
+            vocab_size=t.fast_vocab_size, target_tokens_per_chunk=t.fast_target_tokens_per_chunk, **bounds
         ),
-        "vqvae": VQVAEConfig(**vq),
+        "vqvae": VQVAEConfig(**vq, **bounds),
         "salt": SaltConfig(
-            **vq, align=AlignConfig(lm=str(lm_dir(cfg)), weight=t.align_weight, prompt=cfg.lm.prompt)
+            **vq,
+            **bounds,
+            align=AlignConfig(lm=str(lm_dir(cfg)), weight=t.align_weight, prompt=cfg.lm.prompt),
         ),
     }
     return {

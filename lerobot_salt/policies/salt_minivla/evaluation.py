@@ -8,7 +8,10 @@ two ways against the dataset's own next ``T`` actions:
 - ``action_l1``: mean absolute error, in dataset units, between the greedily decoded chunk (through the
   postprocessor) and the true chunk, over real (not padded) steps and all dims; ``baseline_l1`` is the same
   error for predicting the dataset's mean action at every step (the "predict-the-mean" baseline), and
-  ``action_l1_per_dim`` / ``baseline_l1_per_dim`` break both down by dimension.
+  ``action_l1_per_dim`` / ``baseline_l1_per_dim`` break both down by dimension;
+- with ``image_swap``, ``action_l1_swapped_images``: the same error when every frame's camera images are
+  those of a frame of *another* episode in its batch (state and instruction kept), and ``image_reliance`` =
+  swapped / own - 1: how much the chunks depend on what the camera shows (0: the policy ignores it).
 
 Axis letters: B batch, T chunk steps, D action dims.
 """
@@ -35,6 +38,7 @@ def evaluate_policy_on_dataset(
     batch_size: int = 8,
     mean_action: torch.Tensor | None = None,
     max_frames: int | None = None,
+    image_swap: bool = False,
 ) -> dict[str, Any]:
     """Score ``policy`` on every frame of ``episodes`` of ``dataset``.
 
@@ -50,6 +54,8 @@ def evaluate_policy_on_dataset(
         mean_action: the baseline's constant prediction (D,) in dataset units; default the dataset's mean
             action (``dataset.meta.stats["action"]["mean"]``).
         max_frames: score at most this many frames (evenly spaced), None for all.
+        image_swap: also score with each frame's images swapped for another episode's (:func:`swap_images`;
+            a batch whose frames all come from one episode is left out of that score).
 
     Returns:
         ``{"token_accuracy", "action_l1", "baseline_l1", "action_l1_per_dim", "baseline_l1_per_dim",
@@ -70,6 +76,7 @@ def evaluate_policy_on_dataset(
     steps = 0
     decode_steps = []
     invalid_before = policy.invalid_chunks
+    swap_sum, swap_steps = 0.0, 0
     for batch in loader:
         raw = batch[ACTION].float()  # (B, T, D) dataset units
         if raw.ndim != 3:
@@ -90,8 +97,18 @@ def evaluate_policy_on_dataset(
         err_sum = err if err_sum is None else err_sum + err
         base_sum = base if base_sum is None else base_sum + base
         steps += int(real.sum())
+        swapped = swap_images(batch) if image_swap else None
+        if swapped is not None:
+            other = postprocessor(policy.predict_action_chunk(preprocessor(swapped))).float().cpu()
+            swap_sum += float(((other - raw).abs() * w).sum())
+            swap_steps += int(real.sum())
     per_dim = (err_sum / max(steps, 1)).tolist()
     base_per_dim = (base_sum / max(steps, 1)).tolist()
+    extra = {}
+    if image_swap:
+        own = sum(per_dim) / len(per_dim)
+        swapped_l1 = swap_sum / max(swap_steps, 1) / len(per_dim) if swap_steps else float("nan")
+        extra = {"action_l1_swapped_images": swapped_l1, "image_reliance": swapped_l1 / own - 1.0}
     return {
         "token_accuracy": correct / max(tokens, 1),
         "action_l1": sum(per_dim) / len(per_dim),
@@ -102,7 +119,23 @@ def evaluate_policy_on_dataset(
         "episodes": sorted(int(e) for e in episodes),
         "invalid_chunks": policy.invalid_chunks - invalid_before,
         "decode_steps_per_chunk": sum(decode_steps) / max(len(decode_steps), 1),
+        **extra,
     }
+
+
+def swap_images(batch: dict[str, Any]) -> dict[str, Any] | None:
+    """``batch`` with every camera image replaced by that of another episode's frame of the same batch.
+
+    Frame ``i`` gets frame ``(i + k) % B``'s images for the smallest shift ``k`` that pairs every frame with a
+    frame of another episode (so consecutive frames of one episode never swap near-identical images); None
+    when no shift does (e.g. all frames from one episode).
+    """
+    episodes = torch.as_tensor(batch["episode_index"]).reshape(-1)
+    for k in range(1, len(episodes)):
+        if bool((episodes.roll(-k) != episodes).all()):
+            keys = [key for key in batch if key.startswith("observation.images.")]
+            return {**batch, **{key: batch[key].roll(-k, dims=0) for key in keys}}
+    return None
 
 
 def evaluate_checkpoint_on_dataset(
@@ -112,6 +145,7 @@ def evaluate_checkpoint_on_dataset(
     episodes: Sequence[int],
     batch_size: int = 8,
     max_frames: int | None = None,
+    image_swap: bool = False,
 ) -> dict[str, Any]:
     """:func:`evaluate_policy_on_dataset` of a saved policy (its own pipelines, on the CPU) on a local dataset."""
     from lerobot.datasets.factory import resolve_delta_timestamps
@@ -127,7 +161,14 @@ def evaluate_checkpoint_on_dataset(
         repo_id, root=root, delta_timestamps=resolve_delta_timestamps(policy.config, meta)
     )
     return evaluate_policy_on_dataset(
-        policy, pre, post, dataset, episodes, batch_size=batch_size, max_frames=max_frames
+        policy,
+        pre,
+        post,
+        dataset,
+        episodes,
+        batch_size=batch_size,
+        max_frames=max_frames,
+        image_swap=image_swap,
     )
 
 
