@@ -11,7 +11,8 @@ two ways against the dataset's own next ``T`` actions:
   ``action_l1_per_dim`` / ``baseline_l1_per_dim`` break both down by dimension;
 - with ``image_swap``, ``action_l1_swapped_images``: the same error when every frame's camera images are
   those of a frame of *another* episode in its batch (state and instruction kept), and ``image_reliance`` =
-  swapped / own - 1: how much the chunks depend on what the camera shows (0: the policy ignores it).
+  swapped / own - 1 on the same frames: how much the chunks depend on what the camera shows (0: the policy
+  ignores it). Frames are swapped within a batch, so evenly spaced frames (``max_frames``) mix episodes best.
 
 Axis letters: B batch, T chunk steps, D action dims.
 """
@@ -76,7 +77,7 @@ def evaluate_policy_on_dataset(
     steps = 0
     decode_steps = []
     invalid_before = policy.invalid_chunks
-    swap_sum, swap_steps = 0.0, 0
+    swap_sum, own_on_swapped, swap_steps = torch.zeros(()), torch.zeros(()), 0
     for batch in loader:
         raw = batch[ACTION].float()  # (B, T, D) dataset units
         if raw.ndim != 3:
@@ -100,15 +101,20 @@ def evaluate_policy_on_dataset(
         swapped = swap_images(batch) if image_swap else None
         if swapped is not None:
             other = postprocessor(policy.predict_action_chunk(preprocessor(swapped))).float().cpu()
-            swap_sum += float(((other - raw).abs() * w).sum())
+            swap_sum = swap_sum + ((other - raw).abs() * w).sum(dim=(0, 1))  # (D,), summed as err_sum is
+            own_on_swapped = own_on_swapped + err  # the own-image error on the same frames
             swap_steps += int(real.sum())
     per_dim = (err_sum / max(steps, 1)).tolist()
     base_per_dim = (base_sum / max(steps, 1)).tolist()
     extra = {}
     if image_swap:
-        own = sum(per_dim) / len(per_dim)
-        swapped_l1 = swap_sum / max(swap_steps, 1) / len(per_dim) if swap_steps else float("nan")
-        extra = {"action_l1_swapped_images": swapped_l1, "image_reliance": swapped_l1 / own - 1.0}
+        swapped = (swap_sum / max(swap_steps, 1)).tolist() if swap_steps else [float("nan")]
+        own = (own_on_swapped / max(swap_steps, 1)).tolist() if swap_steps else [float("nan")]
+        swapped_l1 = sum(swapped) / len(swapped)
+        extra = {
+            "action_l1_swapped_images": swapped_l1,
+            "image_reliance": swapped_l1 / (sum(own) / len(own)) - 1.0,
+        }
     return {
         "token_accuracy": correct / max(tokens, 1),
         "action_l1": sum(per_dim) / len(per_dim),
