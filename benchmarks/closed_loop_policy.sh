@@ -4,22 +4,39 @@
 #
 #   OUT=outputs/closed_loop STEPS=4000 EPISODES_PER_VERB=10 bash benchmarks/closed_loop_policy.sh
 #
-# The commands are the ones that produced the README's "Closed loop" figures (2 CPU cores, shared).
+# The commands are the ones that produced docs/closed_loop.md's figures (2 CPU cores, shared). Defaults: the
+# first recipe (distractors, q01/q99 bounds, 1,500 tokenizer steps, the DINOv2 tower, constant lr). The
+# second recipe of docs/closed_loop.md ("A second recipe"):
+#   DISTRACTORS=false STATS_QUANTILE=0 TOKENIZER_STEPS=3000 TOWER=resnet SCHEDULE=cosine STEPS=3000 \
+#       EPISODES_PER_VERB=5 bash benchmarks/closed_loop_policy.sh
 set -euo pipefail
 OUT=${OUT:-outputs/closed_loop}
 STEPS=${STEPS:-4000}
 EPISODES_PER_VERB=${EPISODES_PER_VERB:-10}
 TOKENIZER=${TOKENIZER:-salt}
+DISTRACTORS=${DISTRACTORS:-true}        # false: the same episodes without the distractor objects
+STATS_QUANTILE=${STATS_QUANTILE:-0.01}  # tokenizer normalization bounds (0: min/max)
+TOKENIZER_STEPS=${TOKENIZER_STEPS:-1500}
+TOWER=${TOWER:-dino}                    # dino: build_small_dino_tower; resnet: build_small_resnet_tower
+SCHEDULE=${SCHEDULE:-constant}          # constant 1e-3 (the policy preset) or cosine 1e-3 -> 1e-4, warmup 100
 export HF_HUB_OFFLINE=1 OMP_NUM_THREADS=${OMP_NUM_THREADS:-1}
 BIN=$(dirname "$(command -v python)")
 
 # 1. 2,000 synthetic episodes at 64 px, the demo's instruction LM, Bin / FAST / VQ-VAE / SALT (1,500 steps).
 "$BIN/lerobot-salt-demo" --output_dir="$OUT/base" --dataset.image_size=64 --dataset.num_episodes=2000 \
-    --tokenizers.steps=1500 --stages='[dataset,instruction_lm,tokenizers]'
+    --dataset.distractors="$DISTRACTORS" --tokenizers.steps="$TOKENIZER_STEPS" \
+    --tokenizers.stats_quantile="$STATS_QUANTILE" --stages='[dataset,instruction_lm,tokenizers]'
 
-# 2. One small 64 px DINOv2 tower (8 x 8 patches), random weights.
-python -c "from pathlib import Path; from lerobot_salt.policies.salt_minivla.backbones import build_small_dino_tower as b; \
-b(Path('$OUT/tower64'))"
+# 2. One small 64 px tower, random weights: DINOv2 (8 x 8 patches of 8 px) or ResNet (8 x 8 cells at stride 8).
+python -c "from pathlib import Path; from lerobot_salt.policies.salt_minivla import backbones; \
+getattr(backbones, 'build_small_${TOWER}_tower')(Path('$OUT/tower64'))"
+SCHED_ARGS=()
+if [ "$SCHEDULE" = cosine ]; then
+    SCHED_ARGS=(--use_policy_training_preset=false --optimizer.type=adamw --optimizer.lr=1e-3
+        --optimizer.weight_decay=0.0 --optimizer.grad_clip_norm=1.0 --scheduler.type=cosine_decay_with_warmup
+        --scheduler.num_warmup_steps=100 --scheduler.num_decay_steps="$STEPS" --scheduler.peak_lr=1e-3
+        --scheduler.decay_lr=1e-4)
+fi
 
 # 3. The policy on the first 1,800 episodes (1,800-1,999 stay held out), the state as one extra token.
 EPISODES=$(python -c "print(','.join(map(str, range(1800))))")
@@ -29,17 +46,18 @@ EPISODES=$(python -c "print(','.join(map(str, range(1800))))")
     --policy.push_to_hub=false --policy.device=cpu --policy.dtype=float32 \
     --dataset.repo_id=local/synthetic_bridge --dataset.root="$OUT/base/dataset" --dataset.episodes="[$EPISODES]" \
     --steps="$STEPS" --batch_size=32 --num_workers=1 --save_freq=1000 --log_freq=50 --seed=0 \
-    --wandb.enable=false --output_dir="$OUT/policy_$TOKENIZER"
+    --wandb.enable=false --output_dir="$OUT/policy_$TOKENIZER" "${SCHED_ARGS[@]}"
 
 # 3b. Held-out frames (512 of episodes 1,800-1,999): action L1 against predict-the-mean, token accuracy.
 python -c "import json, sys; from lerobot_salt.policies.salt_minivla.evaluation import evaluate_checkpoint_on_dataset as e; \
-r = e(sys.argv[1], 'local/synthetic_bridge', sys.argv[2], range(1800, 2000), batch_size=32, max_frames=512); \
-print(json.dumps({k: r[k] for k in ('token_accuracy', 'action_l1', 'baseline_l1', 'frames')}))" \
+r = e(sys.argv[1], 'local/synthetic_bridge', sys.argv[2], range(1800, 2000), batch_size=32, max_frames=512, image_swap=True); \
+print(json.dumps({k: r[k] for k in ('token_accuracy', 'action_l1', 'baseline_l1', 'image_reliance', 'frames')}))" \
     "$OUT/policy_$TOKENIZER/checkpoints/last/pretrained_model" "$OUT/base/dataset"
 
 # 4. Closed loop: every verb, EPISODES_PER_VERB evaluation episodes each (EVAL_SEED, never trained on).
 "$BIN/lerobot-eval" --policy.path="$OUT/policy_$TOKENIZER/checkpoints/last/pretrained_model" \
-    --env.type=salt_synthetic --env.image_size=64 --eval.n_episodes="$EPISODES_PER_VERB" --eval.batch_size=1 \
+    --env.type=salt_synthetic --env.image_size=64 --env.distractors="$DISTRACTORS" \
+    --eval.n_episodes="$EPISODES_PER_VERB" --eval.batch_size=1 \
     --policy.device=cpu --output_dir="$OUT/eval_$TOKENIZER"
 "$BIN/lerobot-salt-closed-loop-report" --eval_dir="$OUT/eval_$TOKENIZER"
 
