@@ -4,7 +4,7 @@ Two parts, one table (success per rung with 95% Wilson intervals, per verb and o
 test between any two rungs measured on the same episodes):
 
 1. the open-loop ceilings (:mod:`lerobot_salt.envs.synthetic.replay`): the scripted expert as is; its chunks
-   through the action normalization only (q01/q99 clipping); through each tokenizer (what a policy that
+   through the action normalization only (the first tokenizer's bounds: q01/q99 clipping by default); through each tokenizer (what a policy that
    predicted every token right would execute);
 2. trained policies: the per-episode logs (``--env.episode_log``) of ``lerobot-eval --env.type=salt_synthetic``
    runs, given as ``name=path/to/episodes.jsonl``.
@@ -103,7 +103,9 @@ def main(cfg: LadderConfig) -> dict:
     plan = [("expert", "expert", None)]
     if tokenizers:
         first = next(iter(tokenizers.values()))
-        plan.append(("normalization (q01/q99 clip)", "normalization", first))
+        q = first.config.stats_quantile
+        bounds = "min/max" if q == 0 else f"q{100 * q:02g}/q{100 * (1 - q):02g} clip"
+        plan.append((f"normalization ({bounds})", "normalization", first))
         plan += [(f"tokenizer {name}", "tokenizer", tok) for name, tok in tokenizers.items()]
     for name, mode, tok in plan:
         start = time.perf_counter()
