@@ -42,6 +42,8 @@ def test_image_reliance_is_zero_for_a_blind_policy_and_not_for_a_seeing_one(dist
         blind, pre, post, ds, episodes=[4, 5, 6, 7], batch_size=32, image_swap=True
     )
     assert result["image_reliance"] == 0.0
+    assert all(r == 0.0 or math.isnan(r) for r in result["image_reliance_per_dim"])
+    assert len(seeing["image_reliance_per_dim"]) == 7
     assert "image_reliance" not in evaluate_policy_on_dataset(
         blind, pre, post, ds, episodes=[4], batch_size=8
     )

@@ -12,7 +12,7 @@ two ways against the dataset's own next ``T`` actions:
 - with ``image_swap``, ``action_l1_swapped_images``: the same error when every frame's camera images are
   those of a frame of *another* episode in its batch (state and instruction kept), and ``image_reliance`` =
   swapped / own - 1 on the same frames: how much the chunks depend on what the camera shows (0: the policy
-  ignores it). Frames are swapped within a batch, so evenly spaced frames (``max_frames``) mix episodes best.
+  ignores it; ``image_reliance_per_dim`` per action dim). Frames are swapped within a batch, so evenly spaced frames (``max_frames``) mix episodes best.
 
 Axis letters: B batch, T chunk steps, D action dims.
 """
@@ -114,6 +114,10 @@ def evaluate_policy_on_dataset(
         extra = {
             "action_l1_swapped_images": swapped_l1,
             "image_reliance": swapped_l1 / (sum(own) / len(own)) - 1.0,
+            # Per action dim (NaN where the own-image error is 0: nothing to compare against).
+            "image_reliance_per_dim": [
+                w / o - 1.0 if o else float("nan") for w, o in zip(swapped, own, strict=True)
+            ],
         }
     return {
         "token_accuracy": correct / max(tokens, 1),
