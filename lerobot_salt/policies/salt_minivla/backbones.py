@@ -328,7 +328,7 @@ def build_small_dino_tower(
     Returns:
         ``out``, loadable with ``--policy.vision_backbones=[out]``.
     """
-    from transformers import BitImageProcessor, Dinov2Config, Dinov2Model
+    from transformers import Dinov2Config, Dinov2Model
 
     if image_size % patch_size:
         raise ValueError(f"image_size {image_size} is not a multiple of patch_size {patch_size}")
@@ -343,13 +343,7 @@ def build_small_dino_tower(
             image_size=image_size,
         )
     ).save_pretrained(out)
-    BitImageProcessor(
-        size={"height": image_size, "width": image_size},
-        crop_size={"height": image_size, "width": image_size},
-        do_center_crop=False,
-        image_mean=[0.5, 0.5, 0.5],
-        image_std=[0.25, 0.25, 0.25],
-    ).save_pretrained(out)
+    _save_resize_processor(out, image_size)
     return out
 
 
@@ -364,14 +358,15 @@ def build_small_resnet_tower(
     The closed-loop recipe's convolutional tower (docs/closed_loop.md): basic blocks, one per stage, a stride-4
     stem, then stages of stride 1, 2, 2, ...; with the policy's default ``vision_feature_layer=-2`` the
     second-to-last stage is read, so a 64 px frame with the default three stages gives 8 x 8 tokens of 64
-    channels (stride 8, like :func:`build_small_dino_tower`'s 8 px patches). Trained from scratch, it learned to
-    place the object from the first frame about twice as fast as that ViT (docs/closed_loop.md, "Vision").
+    channels (stride 8, like :func:`build_small_dino_tower`'s 8 px patches). Regressing the object's position
+    from the first frame from scratch, it reached 2.0 cm held out in 3,000 steps where that ViT stalled at 3.3
+    (docs/closed_loop.md, "A second recipe").
     Images are resized (no crop) and normalized with mean 0.5 / std 0.25.
 
     Returns:
         ``out``, loadable with ``--policy.vision_backbones=[out]``.
     """
-    from transformers import BitImageProcessor, ResNetConfig, ResNetModel
+    from transformers import ResNetConfig, ResNetModel
 
     torch.manual_seed(seed)
     ResNetModel(
@@ -383,6 +378,14 @@ def build_small_resnet_tower(
             downsample_in_first_stage=False,
         )
     ).save_pretrained(out)
+    _save_resize_processor(out, image_size)
+    return out
+
+
+def _save_resize_processor(out: Path, image_size: int) -> None:
+    """The small towers' image processor: resize to ``image_size`` (no crop), normalize with mean 0.5 / std 0.25."""
+    from transformers import BitImageProcessor
+
     BitImageProcessor(
         size={"height": image_size, "width": image_size},
         crop_size={"height": image_size, "width": image_size},
@@ -390,4 +393,3 @@ def build_small_resnet_tower(
         image_mean=[0.5, 0.5, 0.5],
         image_std=[0.25, 0.25, 0.25],
     ).save_pretrained(out)
-    return out
