@@ -5,7 +5,9 @@ from __future__ import annotations
 import difflib
 from dataclasses import dataclass
 
-CONTROL_FPS = 5  # BridgeV2 and the ManiSkill3 port both control at 5 Hz.
+from lerobot_salt.data.schema import FPS
+
+CONTROL_FPS = FPS  # BridgeV2 and the ManiSkill3 port both control at 5 Hz (data/schema.py).
 
 # Where the bridge tasks' files live under the ManiSkill asset root's data/.
 BRIDGE_ASSETS = "tasks/bridge_v2_real2sim_dataset"

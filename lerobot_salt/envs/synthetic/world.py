@@ -122,7 +122,7 @@ class Trajectory:
 
 
 class World:
-    """One episode's world: the scene of :func:`lerobot_salt.data.synthetic._sample_scene`, the EE start pose.
+    """One episode's world: the scene of :func:`lerobot_salt.data.synthetic.sample_scene`, the EE start pose.
 
     Args:
         sc: the scene (object, goal, sizes, kind).
