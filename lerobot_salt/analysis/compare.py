@@ -39,6 +39,7 @@ PROBE_FIELDS = {
     "probe_mi_bits_se": "mutual_information_bits_se", "probe_label_entropy_bits": "label_entropy_bits",
 }  # fmt: skip
 
+
 def format_comparison(rows: list[dict[str, Any]]) -> str:
     """The comparison as a Markdown table (one row per tokenizer; ``-`` where the probe did not run)."""
     lines = [
