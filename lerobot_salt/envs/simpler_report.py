@@ -22,11 +22,11 @@ import importlib.metadata
 import json
 import math
 import os
-import tempfile
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
+from lerobot_salt.atomic import atomic_save_figure, atomic_write_text
 from lerobot_salt.envs.simpler import SIMPLER_TASKS, asset_source, episode_schedule, resolve_tasks
 
 Z_95 = 1.959963984540054  # two-sided 95% standard normal quantile
@@ -204,7 +204,7 @@ def plot_rates(
     ax.set_title(title, fontsize=9)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    _atomic(Path(path), lambda tmp: fig.savefig(tmp, format="png", dpi=120))
+    atomic_save_figure(fig, path, format="png", dpi=120)
     plt.close(fig)
 
 
@@ -222,19 +222,15 @@ def plot_success(report: dict[str, Any], path: str | os.PathLike) -> None:
 
 def write_report(report: dict[str, Any], path: str | os.PathLike) -> None:
     """Write the report as JSON, atomically."""
-    _atomic(Path(path), lambda tmp: Path(tmp).write_text(json.dumps(report, indent=2) + "\n"))
+    atomic_write_text(path, json.dumps(report, indent=2) + "\n")
 
 
-def _atomic(path: Path, write) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".partial", dir=path.parent)
-    os.close(fd)
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+def read_eval_info(eval_dir: str | os.PathLike) -> dict[str, Any]:
+    """``<eval_dir>/eval_info.json`` of a lerobot-eval run, or a FileNotFoundError that says what to pass."""
+    info_path = Path(eval_dir) / "eval_info.json"
+    if not info_path.is_file():
+        raise FileNotFoundError(f"{info_path} not found: pass lerobot-eval's --output_dir as --eval_dir")
+    return json.loads(info_path.read_text())
 
 
 def protocol_from_flags(

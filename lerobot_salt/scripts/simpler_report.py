@@ -14,7 +14,6 @@ the lerobot-eval call (its ``--env.task``, ``--env.episodes_per_task``, ``--env.
 Writes ``<eval_dir>/simpler_report.json`` and ``<eval_dir>/simpler_success.png`` and logs the table.
 """
 
-import json
 import logging
 from dataclasses import dataclass
 from pathlib import Path
@@ -27,6 +26,7 @@ from lerobot_salt.envs.simpler_report import (
     format_table,
     plot_success,
     protocol_from_flags,
+    read_eval_info,
     summarize_eval_info,
     write_report,
 )
@@ -53,13 +53,8 @@ class SimplerReportConfig:
 @parser.wrap()
 def simpler_report(cfg: SimplerReportConfig) -> dict:
     """Summarize ``<eval_dir>/eval_info.json`` into ``simpler_report.json`` and ``simpler_success.png``."""
-    info_path = Path(cfg.eval_dir) / "eval_info.json"
-    if not info_path.is_file():
-        raise FileNotFoundError(f"{info_path} not found: pass lerobot-eval's --output_dir as --eval_dir")
     protocol = protocol_from_flags(cfg.task, cfg.episodes_per_task, cfg.max_steps, cfg.seed)
-    report = summarize_eval_info(
-        json.loads(info_path.read_text()), protocol, resolve_asset_root(cfg.asset_dir)
-    )
+    report = summarize_eval_info(read_eval_info(cfg.eval_dir), protocol, resolve_asset_root(cfg.asset_dir))
     write_report(report, Path(cfg.eval_dir) / "simpler_report.json")
     plot_success(report, Path(cfg.eval_dir) / "simpler_success.png")
     logging.info("\n%s", format_table(report))

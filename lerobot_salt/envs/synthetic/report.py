@@ -24,7 +24,7 @@ from pathlib import Path
 from typing import Any
 
 from lerobot_salt.data.synthetic import MOTION_ONLY_GROUPS
-from lerobot_salt.envs.simpler_report import plot_rates, success_rate, write_report
+from lerobot_salt.envs.simpler_report import plot_rates, read_eval_info, success_rate, write_report
 from lerobot_salt.envs.synthetic.env import EPISODE_LOG
 
 
@@ -185,11 +185,9 @@ class ClosedLoopReportConfig:
 
 def closed_loop_report(cfg: ClosedLoopReportConfig) -> dict:
     """Summarize a run into ``closed_loop_report.json`` and ``closed_loop_success.png`` in ``eval_dir``."""
-    info_path = Path(cfg.eval_dir) / "eval_info.json"
-    if not info_path.is_file():
-        raise FileNotFoundError(f"{info_path} not found: pass lerobot-eval's --output_dir as --eval_dir")
+    info = read_eval_info(cfg.eval_dir)
     log = Path(cfg.episode_log) if cfg.episode_log else Path(cfg.eval_dir) / EPISODE_LOG
-    report = summarize_closed_loop(json.loads(info_path.read_text()), read_episode_log(log))
+    report = summarize_closed_loop(info, read_episode_log(log))
     write_report(report, Path(cfg.eval_dir) / "closed_loop_report.json")
     plot_report(report, Path(cfg.eval_dir) / "closed_loop_success.png")
     logging.info("\n%s", format_report(report))
