@@ -66,7 +66,7 @@ import simplejpeg
 from PIL import Image
 from tqdm import tqdm
 
-from lerobot_salt.atomic import atomic_write_json
+from lerobot_salt.atomic import atomic_write, atomic_write_json
 from lerobot_salt.data.rlds import RLDSLayout, TFRecord, iter_tfrecord, load_rlds_layout, parse_example
 
 # Moved to lerobot_salt.data.rlds; kept for one release (benchmarks/bench_convert_bridge.py imports it here).
@@ -351,9 +351,7 @@ def _attach_episode_metadata(root: Path, rows: list[dict]) -> None:
         indices = table.column("episode_index").to_pylist()
         for name in rows[0]:
             table = table.append_column(f"bridge/{name}", pa.array([by_index[i][name] for i in indices]))
-        tmp = path.with_name(f".{path.name}.tmp")
-        pq.write_table(table, tmp)
-        os.replace(tmp, path)
+        atomic_write(path, lambda tmp, table=table: pq.write_table(table, tmp))
 
 
 class _SkippedRecordError(Exception):

@@ -23,7 +23,7 @@ import os
 import shutil
 from pathlib import Path
 
-from lerobot_salt.atomic import atomic_write_json
+from lerobot_salt.atomic import atomic_write, atomic_write_json
 from lerobot_salt.data.bridge import BridgeConvertConfig, check_new_output_dir
 from lerobot_salt.data.schema import ACTION_KEY, IMAGE_PREFIX, STATE_KEY
 
@@ -74,9 +74,7 @@ def rename_features(root: str | os.PathLike, rename_map: dict[str, str]) -> None
             hf.setdefault("info", {})["features"] = {column(k): v for k, v in features.items()}
             meta[b"huggingface"] = json.dumps(hf).encode()
             table = table.replace_schema_metadata(meta)
-        tmp = path.with_name(f".{path.name}.tmp")
-        pq.write_table(table, tmp)
-        os.replace(tmp, path)
+        atomic_write(path, lambda tmp, table=table: pq.write_table(table, tmp))
     stats_path = root / "meta" / "stats.json"
     if stats_path.is_file():
         stats = json.loads(stats_path.read_text())
