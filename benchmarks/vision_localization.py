@@ -22,29 +22,32 @@ import time
 from pathlib import Path
 
 import numpy as np
-import pyarrow.parquet as pq
 import torch
 from PIL import Image
 
-from lerobot_salt.data.synthetic import SyntheticConfig, episode_rng, episode_verbs, plan_episode
+from lerobot_salt.data.reading import read_columns
+from lerobot_salt.data.synthetic import (
+    IMAGE_KEY,
+    SYNTHETIC_FILE,
+    SyntheticConfig,
+    episode_rng,
+    episode_verbs,
+    plan_episode,
+)
 from lerobot_salt.policies.salt_minivla import backbones
 
 
 def first_frames(root: Path) -> tuple[torch.Tensor, torch.Tensor]:
     """(E, 3, H, W) frame-0 images in [0, 1] and (E, 4) object xy + goal xy, re-drawn from the dataset's seed."""
-    meta = json.loads((root / "meta" / "synthetic.json").read_text())
+    meta = json.loads((root / SYNTHETIC_FILE).read_text())
     fields = {k: v for k, v in meta["config"].items() if k in SyntheticConfig.__dataclass_fields__}
     cfg = SyntheticConfig(**fields)
-    images: dict[int, np.ndarray] = {}
-    for f in sorted((root / "data").glob("chunk-*/file-*.parquet")):
-        t = pq.read_table(
-            f, columns=["observation.images.image_0", "episode_index", "frame_index"]
-        ).to_pydict()
-        for img, e, i in zip(
-            t["observation.images.image_0"], t["episode_index"], t["frame_index"], strict=True
-        ):
-            if i == 0:
-                images[int(e)] = np.asarray(Image.open(io.BytesIO(img["bytes"])))
+    t = read_columns(root, [IMAGE_KEY, "episode_index", "frame_index"]).to_pydict()
+    images = {
+        int(e): np.asarray(Image.open(io.BytesIO(img["bytes"])))
+        for img, e, i in zip(t[IMAGE_KEY], t["episode_index"], t["frame_index"], strict=True)
+        if i == 0
+    }
     verbs = episode_verbs(cfg)
     targets = []
     for e in range(len(images)):

@@ -68,6 +68,7 @@ from lerobot_salt.tokenizers.normalization import (
     ActionStats,
     canonicalize,
     check_stats,
+    check_stats_quantile,
     normalize_actions,
     unnormalize_actions,
 )
@@ -229,10 +230,7 @@ class TokenizerConfig(draccus.ChoiceRegistry):
     stats_quantile: float = 0.01
 
     def __post_init__(self) -> None:
-        if not 0.0 <= self.stats_quantile < 0.5:
-            raise ValueError(
-                f"stats_quantile must be in [0, 0.5) (0.01: q01/q99, 0: min/max), got {self.stats_quantile}"
-            )
+        check_stats_quantile(self.stats_quantile, "stats_quantile")
         if self.chunk_size < 1 or self.action_dim < 1:
             raise ValueError(
                 f"chunk_size and action_dim must be >= 1, got {self.chunk_size} and {self.action_dim}"

@@ -80,6 +80,12 @@ def check_stats(q01: torch.Tensor, q99: torch.Tensor, gripper_dims: tuple[int, .
             )
 
 
+def check_stats_quantile(quantile: float, name: str = "stats quantile") -> None:
+    """Raise a ValueError unless ``quantile`` (the lower normalization bound's quantile) is in ``[0, 0.5)``."""
+    if not 0.0 <= quantile < 0.5:
+        raise ValueError(f"{name} must be in [0, 0.5) (0.01: q01/q99, 0: min/max), got {quantile}")
+
+
 def _where(idx: tuple[int, ...], locate: Locate | None) -> str:
     if locate is not None:
         return locate(idx)
@@ -197,8 +203,7 @@ def compute_action_stats(
     bad = [g for g in gripper_dims if not 0 <= g < a.shape[1]]
     if bad:
         raise ValueError(f"gripper_dims {bad} out of range for action_dim {a.shape[1]}")
-    if not 0.0 <= quantile < 0.5:
-        raise ValueError(f"stats quantile must be in [0, 0.5) (0.01: q01/q99, 0: min/max), got {quantile}")
+    check_stats_quantile(quantile)
     check_raw_actions(a, gripper_dims=tuple(gripper_dims), locate=locate, name="compute_action_stats")
     q = torch.quantile(a, torch.tensor([quantile, 1.0 - quantile], dtype=torch.float64), dim=0)
     q01, q99 = q[0].float(), q[1].float()

@@ -157,6 +157,7 @@ class VisionEncoder(nn.Module):
         self.feature_dim = sum(_width(t.config) for t in towers)
 
     def _num_patches(self) -> int:
+        """Patch tokens per tower (equal for all); a conv tower's ``pos_<i>`` code is registered on the way."""
         counts = []
         for tower, (h, w) in zip(self.towers, self.image_sizes, strict=True):
             p = getattr(tower.config, "patch_size", None)

@@ -12,7 +12,8 @@ two ways against the dataset's own next ``T`` actions:
 - with ``image_swap``, ``action_l1_swapped_images``: the same error when every frame's camera images are
   those of a frame of *another* episode in its batch (state and instruction kept), and ``image_reliance`` =
   swapped / own - 1 on the same frames: how much the chunks depend on what the camera shows (0: the policy
-  ignores it; ``image_reliance_per_dim`` per action dim). Frames are swapped within a batch, so evenly spaced frames (``max_frames``) mix episodes best.
+  ignores it; ``image_reliance_per_dim`` per action dim). Frames are swapped within a batch, so evenly
+  spaced frames (``max_frames``) mix episodes best.
 
 Axis letters: B batch, T chunk steps, D action dims.
 """
@@ -108,8 +109,10 @@ def evaluate_policy_on_dataset(
     base_per_dim = (base_sum / max(steps, 1)).tolist()
     extra = {}
     if image_swap:
-        swapped = (swap_sum / max(swap_steps, 1)).tolist() if swap_steps else [float("nan")]
-        own = (own_on_swapped / max(swap_steps, 1)).tolist() if swap_steps else [float("nan")]
+        if swap_steps:
+            swapped, own = (swap_sum / swap_steps).tolist(), (own_on_swapped / swap_steps).tolist()
+        else:  # no batch mixed two episodes: nothing was swapped
+            swapped = own = [float("nan")] * len(per_dim)
         swapped_l1 = sum(swapped) / len(swapped)
         extra = {
             "action_l1_swapped_images": swapped_l1,
