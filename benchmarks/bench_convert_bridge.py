@@ -37,7 +37,7 @@ class BenchConfig:
     num_workers: int = 2
     # "bridge_orig" or "raw".
     action_mode: str = "bridge_orig"
-    # Scratch folder (a temporary one when None); removed afterwards.
+    # Where the scratch folder is created (the system temp dir when None); only that folder is removed after.
     work_dir: Path | None = None
 
 
@@ -86,7 +86,10 @@ def scaled_release(root: Path, shards: int) -> Path:
 
 @draccus.wrap()
 def main(cfg: BenchConfig) -> None:
-    work = Path(cfg.work_dir or tempfile.mkdtemp(prefix="bench_bridge_"))
+    # A fresh directory of ours (inside --work_dir when given), the only thing the cleanup below removes.
+    if cfg.work_dir is not None:
+        Path(cfg.work_dir).mkdir(parents=True, exist_ok=True)
+    work = Path(tempfile.mkdtemp(prefix="bench_bridge_", dir=cfg.work_dir))
     try:
         raw = scaled_release(work / "raw", cfg.shards)
         blob = (

@@ -97,14 +97,29 @@ def build_dataset(cfg: BenchConfig) -> Path:
 
 def build_tokenizers(cfg: BenchConfig, dataset: Path) -> dict[str, Path]:
     """Fit / train each tokenizer with the tokenizer CLI's ``run`` (reused if present)."""
+    from lerobot_salt.tokenizers import training
     from lerobot_salt.tokenizers.training import TrainTokenizerConfig, run
+
+    # What the tokenizer CLI writes into its run directory.
+    run_files = {
+        training.CHECKPOINTS_DIR,
+        training.TOKENIZER_DIR,
+        training.METRICS_FILE,
+        training.CURVES_FILE,
+    }
 
     extra = {"vqvae": [f"--steps={cfg.vqvae_steps}", "--batch_size=16"], "fast": [], "bin": []}
     dirs = {}
     for kind in cfg.tokenizers:
         out = cfg.output_dir / "tokenizers" / kind
         if not (out / "tokenizer" / "tokenizer_config.json").is_file():
-            shutil.rmtree(out, ignore_errors=True)
+            if out.exists():  # an unfinished run of ours starts over; anything else is never deleted
+                foreign = sorted(p.name for p in out.iterdir() if p.name not in run_files)
+                if foreign:
+                    raise FileExistsError(
+                        f"{out} holds {foreign}, not a tokenizer run: choose another --output_dir"
+                    )
+                shutil.rmtree(out)
             args = [
                 "--dataset.repo_id=local/bench_policy",
                 f"--dataset.root={dataset}",
