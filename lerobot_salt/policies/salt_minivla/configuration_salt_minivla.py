@@ -4,9 +4,11 @@ Belkhale & Sadigh 2024, "MiniVLA: A Better VLA with a Smaller Footprint" (openvl
 Prismatic VLM recipe of Karamcheti et al. 2024 / OpenVLA (Kim et al. 2024) with a Qwen2.5-0.5B LM. The
 defaults take the *architecture* of miniVLA's ``prism-qwen25-extra-dinosiglip-224px-0_5b``: fused DINOv2
 (ViT-L/14 with 4 registers) + SigLIP (So400m/14) patch features at 224 px, the second-to-last ViT layer, a
-fused GELU MLP projector, Qwen2.5-0.5B, Qwen's chat prompt. They do not load that trained VLM: the policy
-starts from raw Qwen2.5-0.5B, separately pretrained vision towers and a randomly initialised projector
-(the paper fine-tunes from miniVLA's jointly trained Prismatic checkpoint). Each decoded 8-step chunk is
+fused GELU MLP projector, Qwen2.5-0.5B, Qwen's chat prompt. By default they do not load that trained VLM: the
+policy starts from raw Qwen2.5-0.5B, separately pretrained vision towers and a randomly initialised projector.
+The paper fine-tunes from miniVLA's Prismatic checkpoint: ``--policy.pretrained_vlm=<run directory or hub id>``
+(``configs/policy/salt_minivla_bridge.json``, the paper recipe) loads its projector and LM, and its towers
+when the checkpoint holds them (docs/prismatic.md). Each decoded 8-step chunk is
 executed open loop (``n_action_steps=8``), as the SALT paper does; miniVLA's SimplerEnv script instead
 executes the first step and re-queries every step (``--policy.n_action_steps=1``). docs/deviations.md
 lists every deviation from the paper and from miniVLA.
@@ -104,6 +106,13 @@ class SaltMinivlaConfig(PreTrainedConfig):
         freeze_vision_backbone: keep the vision towers frozen (OpenVLA / miniVLA fine-tune them: False).
         vision_backbone_configs: *resolved*: per backbone, its architecture config and image preprocessing
             (size, mean, std).
+        pretrained_vlm: a Prismatic VLM run (directory with ``config.json`` + ``checkpoints/latest-checkpoint.pt``,
+            that checkpoint file, or a hub id ``owner/name[/subdir]``), e.g. miniVLA's
+            ``Stanford-ILIAD/prism-qwen25-extra-dinosiglip-224px-0_5b`` (the paper's start): its projector and LM,
+            and its towers when saved (a VLM-stage checkpoint keeps the pretrained ones of ``vision_backbones``),
+            replace the separate backbones and the random projector on the first build. ``vision_backbones``
+            and ``lm_backbone`` still name the architectures and the LM tokenizer. None (the default): start
+            from the separate backbones.
         lm_backbone: causal LM (hub id or local directory) with its tokenizer.
         lm_backbone_config: *resolved*: the LM's architecture config before the action rows were added.
         prompt_template: the instruction prompt; ``{instruction}`` is replaced by the task string.
@@ -174,6 +183,9 @@ class SaltMinivlaConfig(PreTrainedConfig):
     freeze_vision_backbone: bool = False
     # Resolved: architecture config and image preprocessing (size, mean, std) of each vision tower.
     vision_backbone_configs: list[dict[str, Any]] | None = None
+
+    # Start from a trained Prismatic VLM (run dir or hub id; the paper: miniVLA's base VLM); None = separate backbones.
+    pretrained_vlm: str | None = None
 
     # Language model.
     # Causal LM and its tokenizer (hub id or directory).
@@ -251,6 +263,14 @@ class SaltMinivlaConfig(PreTrainedConfig):
         if self.vision_feature_layer >= 0:
             raise SaltMinivlaConfigError(
                 f"vision_feature_layer counts from the end (-1, -2, ...); got {self.vision_feature_layer}"
+            )
+        if self.pretrained_vlm is not None and (
+            not self.pretrained_vlm or self.vision_keypoints or self.vision_feature_layer != -2
+        ):
+            raise SaltMinivlaConfigError(
+                f"pretrained_vlm={self.pretrained_vlm!r} needs a run directory or hub id, and Prismatic's patch "
+                f"features: vision_feature_layer=-2 and vision_keypoints=0 (got {self.vision_feature_layer}, "
+                f"{self.vision_keypoints})"
             )
         if "{instruction}" not in self.prompt_template:
             raise SaltMinivlaConfigError(

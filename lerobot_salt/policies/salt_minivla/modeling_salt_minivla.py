@@ -63,6 +63,7 @@ from lerobot_salt.policies.salt_minivla.backbones import (
     resolve_vision_backbone,
 )
 from lerobot_salt.policies.salt_minivla.configuration_salt_minivla import SaltMinivlaConfig
+from lerobot_salt.policies.salt_minivla.prismatic import PrismaticVLM, load_prismatic
 from lerobot_salt.tokenizers.base import ActionTokenizer
 from lerobot_salt.tokenizers.processor import encode_actions
 
@@ -135,17 +136,31 @@ class SaltMinivla(nn.Module):
         tokenizer: the frozen action tokenizer (read for its vocabulary, not kept).
         load_weights: load the pretrained backbone weights (a first build); False builds them to be filled
             from a checkpoint.
+        vlm: a first build's Prismatic VLM (``pretrained_vlm``): its towers (when it has them), projector and LM
+            replace the separately pretrained backbones and the random projector.
     """
 
-    def __init__(self, config: SaltMinivlaConfig, tokenizer: ActionTokenizer, load_weights: bool):
+    def __init__(
+        self,
+        config: SaltMinivlaConfig,
+        tokenizer: ActionTokenizer,
+        load_weights: bool,
+        vlm: PrismaticVLM | None = None,
+    ):
         super().__init__()
         self.config = config
+        towers_from_hub = load_weights and not (vlm is not None and vlm.has_vision)
         towers = [
-            build_vision_tower(name, record, config.vision_feature_layer, load_weights=load_weights)
+            build_vision_tower(name, record, config.vision_feature_layer, load_weights=towers_from_hub)
             for name, record in zip(config.vision_backbones, config.vision_backbone_configs, strict=True)
         ]
         self.vision = VisionEncoder(towers, config.vision_backbone_configs, keypoints=config.vision_keypoints)
-        self.lm = build_lm(config.lm_backbone, config.lm_backbone_config, load_weights=load_weights)
+        self.lm = build_lm(
+            config.lm_backbone, config.lm_backbone_config, load_weights=load_weights and vlm is None
+        )
+        if vlm is not None:  # before the action rows are appended, so that they are drawn from its embeddings
+            vlm.load_towers(towers)
+            vlm.load_lm(self.lm)
         self.action_vocab = ActionVocabulary(
             tokenizer, self.lm.get_input_embeddings().num_embeddings, share_group_ids=config.share_group_ids
         )
@@ -163,6 +178,8 @@ class SaltMinivla(nn.Module):
         self._check_context(config)
         lm_dim = int(self.lm.get_input_embeddings().embedding_dim)
         self.projector = Projector(self.vision.feature_dim, lm_dim, fused=len(towers) > 1)
+        if vlm is not None:
+            vlm.load_projector(self.projector)
         # use_state: the normalized state -> one LM-width token (the projector's gelu-mlp shape).
         self.state_projector = Projector(config.state_dim, lm_dim, fused=False) if config.use_state else None
         # action_head_skip: [state token, mean vision token] -> added to every action position's LM state
@@ -512,12 +529,17 @@ class SaltMinivlaPolicy(PreTrainedPolicy):
                 "from a saved policy, whose weights only SaltMinivlaPolicy.from_pretrained(<checkpoint>) loads; "
                 "clear both fields to build a new policy from the pretrained backbones"
             )
+        vlm = None
         if first_build:
-            config.vision_backbone_configs = [resolve_vision_backbone(n) for n in config.vision_backbones]
-            config.lm_backbone_config = resolve_lm_backbone(config.lm_backbone)
+            vlm = load_prismatic(config.pretrained_vlm, config.lm_backbone) if config.pretrained_vlm else None
+            vision_records = [resolve_vision_backbone(n) for n in config.vision_backbones]
+            lm_record = resolve_lm_backbone(config.lm_backbone)
+            if vlm is not None:  # the records of the modules its weights fit (sizes, activation, vocabulary)
+                vlm.fit_records(config.vision_backbones, vision_records, lm_record)
+            config.vision_backbone_configs, config.lm_backbone_config = vision_records, lm_record
         if config.end_tokens and config.end_token_ids is None:
             config.end_token_ids = resolve_end_tokens(config.lm_backbone, config.end_tokens)
-        self.model = SaltMinivla(config, tok, load_weights=first_build)
+        self.model = SaltMinivla(config, tok, load_weights=first_build, vlm=vlm)
         self.invalid_chunks = 0  # chunks the tokenizer flagged as malformed since construction
         self.last_decode_steps = 0  # LM decode steps of the last predict_action_chunk call
         self.reset()
