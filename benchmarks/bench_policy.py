@@ -70,6 +70,8 @@ class BenchConfig:
     latency_calls: int = 6
     # VQ-VAE training steps for its tokenizer artifact.
     vqvae_steps: int = 200
+    # Keep the vision towers frozen (the policy's freeze_vision_backbone; miniVLA fine-tunes them: False).
+    freeze_vision_backbone: bool = False
     # Device and compute dtype of the policy.
     device: str = "cpu"
     dtype: str = "float32"
@@ -222,6 +224,7 @@ def bench_one(
         lm_backbone=lm,
         device=cfg.device,
         dtype=cfg.dtype,
+        freeze_vision_backbone=cfg.freeze_vision_backbone,
         **({"prompt_template": prompt} if prompt else {}),
     )
     meta = LeRobotDatasetMetadata("local/bench_policy", root=dataset)
@@ -286,6 +289,13 @@ def bench_one(
         "memory_mb": (torch.cuda.max_memory_allocated() if cuda else saved.total) / 2**20,
         "memory_kind": "cuda peak" if cuda else "saved activations",
         "params_m": sum(p.numel() for p in policy.parameters()) / 1e6,
+        "trainable_params_m": sum(p.numel() for p in policy.get_optim_params()) / 1e6,
+        "params_by_part": {
+            name: sum(p.numel() for p in part.parameters())
+            for name, part in [*policy.model.named_children(), ("action_tokenizer", tok)]
+        },
+        "lm_rows": {"start": policy.model.action_vocab.start, "end": policy.model.action_vocab.end},
+        "prompt_tokens": int(batch["observation.language.attention_mask"].sum(dim=1).max()),  # last call's
     }
 
 
