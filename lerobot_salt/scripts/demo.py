@@ -12,6 +12,8 @@ some stages (a stage whose output exists is skipped, so a rerun resumes)::
         --tokenizer_dataset.verbs=[put,move,push,flip] --tokenizers.steps=20 --probe.num_folds=2 --policy.steps=4
     lerobot-salt-demo --output_dir=outputs/demo_quick --tokenizers.dataset=dataset --tokenizers.steps=200
     lerobot-salt-demo --output_dir=outputs/demo --stages=[dataset,dataset_summary]
+    rm -r outputs/demo/closed_loop   # its report holds 5 episodes per verb: another count is refused
+    lerobot-salt-demo --output_dir=outputs/demo --stages=[closed_loop] --closed_loop.episodes_per_verb=10
 
 Stages, in order (``STAGES``; each takes the config and returns ``(output path, skipped)``, ``skipped`` when
 it found its output and did nothing). Each is a few lines here over the library call it exercises:
@@ -44,11 +46,18 @@ it found its output and did nothing). Each is a few lines here over the library 
    scores the held-out episodes (the tokenizer CLI's 90/10 split) with
    :func:`lerobot_salt.policies.salt_minivla.evaluation.evaluate_policy_on_dataset`: action-token accuracy
    and action L1 against the predict-the-mean baseline, in ``output_dir/policy/report.json``
-   (``--policy.*``).
+   (``--policy.*``);
+8. ``closed_loop``: runs that checkpoint in the env through LeRobot's own ``lerobot-eval --env.type=salt_synthetic``
+   (a subprocess; docs/closed_loop.md) on ``--closed_loop.episodes_per_verb`` (5) evaluation episodes of every
+   verb of the policy's dataset (ids 0..4 at the env's evaluation seed, which no dataset can use), with the
+   dataset's image size and distractor setting, in ``output_dir/closed_loop/eval`` (``eval_info.json``,
+   ``episodes.jsonl``, the report CLI's ``closed_loop_report.json`` + PNG, ``videos/<verb>_0/*.mp4``), then
+   ``output_dir/closed_loop/report.json``: success k/n with its Wilson 95% interval, per verb, the failed
+   checks, one rollout video (a successful episode's if any) (``--closed_loop.*``).
 
 Each stage's wall time is logged and written to ``output_dir/timings.json`` (merged over reruns); the last
-lines are one summary table (``output_dir/summary.md``): the comparison, SALT minus VQ-VAE, the policy, the
-stage times. Measured with the default config from nothing (``nice -n 19 env OMP_NUM_THREADS=1
+lines are one summary table (``output_dir/summary.md``): the comparison, SALT minus VQ-VAE, the policy, its
+closed-loop success and video, the stage times. Measured with the default config from nothing (``nice -n 19 env OMP_NUM_THREADS=1
 lerobot-salt-demo --output_dir=DIR`` on 2 CPU cores shared with other jobs, load 4-5): 380 s of stage time
 (dataset 30, tokenizer_dataset 73, summary 2.5, LM 16, tokenizers 127 (Bin 1, FAST 10, VQ-VAE 39, SALT 77),
 compare 97, policy 34). On the 600 held-out episodes (18 verbs) SALT's ids carry the verb far better than
@@ -59,6 +68,7 @@ after 200 steps is still at the mean's L1 (0.0768 vs 0.0772).
 """
 
 import difflib
+import hashlib
 import json
 import logging
 import math
@@ -83,6 +93,7 @@ from lerobot_salt.atomic import atomic_write_json, atomic_write_text
 from lerobot_salt.data.reading import episode_instructions, split_episodes
 from lerobot_salt.data.synthetic import SyntheticConfig, ensure_dataset
 from lerobot_salt.data.verbs import LABELS_FILE
+from lerobot_salt.envs.synthetic.env import resolve_verbs
 from lerobot_salt.lm.builder import BUILD_INFO_NAME, LMPretrainConfig, ensure_instruction_lm
 from lerobot_salt.policies.salt_minivla.backbones import build_tiny_vision_towers
 from lerobot_salt.threads import configure_threads
@@ -209,6 +220,35 @@ class DemoPolicyConfig:
 
 
 @dataclass
+class DemoClosedLoopConfig:
+    """Stage ``closed_loop``: the demo policy in the env, through ``lerobot-eval --env.type=salt_synthetic``."""
+
+    # Evaluation episodes per verb (lerobot-eval's --eval.n_episodes; one lerobot-eval task per verb): episode
+    # ids 0..n-1 of the env's evaluation seed, which no dataset can use. 5 x 18 verbs = 90 episodes took 71 s
+    # (15 s of start-up) on the 2 shared cores at load 7-9.
+    episodes_per_verb: int = 5
+    # Verbs evaluated (empty: the policy dataset's --dataset.verbs, all it was trained on).
+    verbs: list[str] = field(default_factory=list)
+    # Envs stepped together, one policy batch (lerobot-eval's --eval.batch_size, synchronous envs); at most
+    # episodes_per_verb.
+    batch_size: int = 5
+    # Side of the rollout videos (lerobot-eval renders the first 10 episodes of every verb).
+    render_size: int = 256
+
+    def __post_init__(self) -> None:
+        if self.episodes_per_verb < 1 or self.batch_size < 1:
+            raise ValueError(
+                f"--closed_loop.episodes_per_verb and --closed_loop.batch_size must be >= 1, got "
+                f"{self.episodes_per_verb} and {self.batch_size}"
+            )
+        if self.verbs:  # the env's names ("pick_up" = "pick up"); an unknown one gets the closest
+            try:
+                self.verbs = resolve_verbs(self.verbs)
+            except ValueError as err:
+                raise ValueError(str(err).replace("--env.verbs", "--closed_loop.verbs")) from None
+
+
+@dataclass
 class DemoConfig:
     """Where the demo writes, and the settings of each stage."""
 
@@ -235,6 +275,8 @@ class DemoConfig:
     probe_tokenizers: list[str] = field(default_factory=lambda: ["fast", "vqvae", "salt"])
     # The policy (stage `policy`).
     policy: DemoPolicyConfig = field(default_factory=DemoPolicyConfig)
+    # The policy's closed-loop evaluation in the env (stage `closed_loop`).
+    closed_loop: DemoClosedLoopConfig = field(default_factory=DemoClosedLoopConfig)
     # Held-out fraction of the policy dataset's by-episode split (the tokenizer CLI's 90/10), and the seed of
     # both datasets' splits (42).
     val_fraction: float = 0.1
@@ -313,8 +355,8 @@ def heldout_split(cfg: DemoConfig) -> tuple[list[int], list[int]]:
     return split_episodes(episodes, cfg.val_fraction, cfg.split_seed)
 
 
-def _check_made_from(path: Path, wanted: dict[str, int]) -> None:
-    """FileExistsError when the JSON record ``path`` of an earlier stage run counts other episodes than ``wanted``.
+def _check_made_from(path: Path, wanted: dict[str, Any]) -> None:
+    """FileExistsError when the JSON record ``path`` of an earlier stage run holds other values than ``wanted``.
 
     A stage skips when its output exists; this keeps it from reusing one made from other data (e.g. an
     ``output_dir`` of an earlier demo version, whose tokenizers trained on the 500-episode dataset).
@@ -428,14 +470,12 @@ def stage_compare(cfg: DemoConfig) -> StageResult:
 # ------------------------------------------------------------------------------------------------ policy
 
 
-def _lerobot_train() -> str:
-    """Path of LeRobot's ``lerobot-train`` (beside this interpreter, else on PATH)."""
-    beside = Path(sys.executable).parent / "lerobot-train"
-    found = str(beside) if beside.is_file() else shutil.which("lerobot-train")
+def _lerobot_cli(name: str) -> str:
+    """Path of one of LeRobot's CLIs (``lerobot-train``, ``lerobot-eval``): beside this interpreter, else on PATH."""
+    beside = Path(sys.executable).parent / name
+    found = str(beside) if beside.is_file() else shutil.which(name)
     if not found:
-        raise FileNotFoundError(
-            "lerobot-train not found beside this Python nor on PATH: is lerobot installed?"
-        )
+        raise FileNotFoundError(f"{name} not found beside this Python nor on PATH: is lerobot installed?")
     return found
 
 
@@ -466,20 +506,26 @@ def policy_train_args(cfg: DemoConfig, towers: list[Path], train_episodes: list[
     ]
 
 
-def _run_lerobot_train(args: list[str], log: Path) -> None:
-    """Run ``lerobot-train`` offline in a subprocess, its output to ``log``; raises with the log's tail.
+# The first line of every log the demo writes for a LeRobot CLI: what marks a folder beside it as the demo's.
+LOG_HEADER = "# lerobot-salt-demo ran: "
 
-    Its torch threads are this process's (``OMP_NUM_THREADS``), as ``configure_threads`` chose them.
+
+def _run_lerobot(name: str, args: list[str], log: Path) -> None:
+    """Run LeRobot's CLI ``name`` offline in a subprocess, its output to ``log``; raises with the log's tail.
+
+    ``log`` starts with :data:`LOG_HEADER` and the command. Its torch threads are this process's
+    (``OMP_NUM_THREADS``), as ``configure_threads`` chose them.
     """
     threads = str(torch.get_num_threads())
     env = {**os.environ, "HF_HUB_OFFLINE": "1", "WANDB_MODE": "disabled", "OMP_NUM_THREADS": threads}
+    cmd = [_lerobot_cli(name), *args]
     with log.open("w") as f:
-        proc = subprocess.run(
-            [_lerobot_train(), *args], env=env, stdout=f, stderr=subprocess.STDOUT, text=True
-        )
+        f.write(LOG_HEADER + " ".join(cmd) + "\n")
+        f.flush()
+        proc = subprocess.run(cmd, env=env, stdout=f, stderr=subprocess.STDOUT, text=True)
     if proc.returncode != 0:
         tail = log.read_text()[-4000:]
-        raise RuntimeError(f"lerobot-train failed ({proc.returncode}); log {log}:\n{tail}")
+        raise RuntimeError(f"{name} failed ({proc.returncode}); log {log}:\n{tail}")
 
 
 def evaluate_checkpoint(cfg: DemoConfig, checkpoint: Path, episodes: list[int]) -> dict[str, Any]:
@@ -511,7 +557,7 @@ def stage_policy(cfg: DemoConfig) -> StageResult:
     if not all((t / "config.json").is_file() for t in towers):
         towers = build_tiny_vision_towers(towers_root)
     run_dir = out / "train"
-    last = run_dir / "checkpoints" / "last" / "pretrained_model"
+    last = policy_checkpoint(cfg)
     out.mkdir(parents=True, exist_ok=True)
     if not last.is_dir():
         if run_dir.exists():  # an earlier attempt died before its only checkpoint: nothing to resume
@@ -523,7 +569,7 @@ def stage_policy(cfg: DemoConfig) -> StageResult:
             logger.warning("stage policy: removing the unfinished run %s", run_dir)
             shutil.rmtree(run_dir)
         start = time.perf_counter()
-        _run_lerobot_train(policy_train_args(cfg, towers, train_eps), out / "train.log")
+        _run_lerobot("lerobot-train", policy_train_args(cfg, towers, train_eps), out / "train.log")
         logger.info("lerobot-train: %d steps in %.1f s", cfg.policy.steps, time.perf_counter() - start)
     scores = evaluate_checkpoint(cfg, last, heldout)
     report = {
@@ -541,14 +587,167 @@ def stage_policy(cfg: DemoConfig) -> StageResult:
     return out, False
 
 
+# ------------------------------------------------------------------------------------------------ closed loop
+# Generator fields the env (--env.type=salt_synthetic) takes from the policy's dataset; it draws every other
+# one (noise, paraphrase and distractor probabilities, episode lengths) at SyntheticConfig's defaults.
+ENV_FROM_DATASET = ("image_size", "distractors")
+
+
+def policy_checkpoint(cfg: DemoConfig) -> Path:
+    """The checkpoint stage ``policy`` trains (lerobot-train's last one)."""
+    return cfg.output_dir / "policy" / "train" / "checkpoints" / "last" / "pretrained_model"
+
+
+def closed_loop_dir(cfg: DemoConfig) -> Path:
+    """Where stage ``closed_loop`` writes: ``report.json``, ``eval.log`` and lerobot-eval's ``eval/``."""
+    return cfg.output_dir / "closed_loop"
+
+
+def _policy_dataset(cfg: DemoConfig) -> dict[str, Any]:
+    """The generator config the policy's dataset was made with (its ``meta/synthetic.json``).
+
+    The env must show the policy what it trained on; this is what the dataset on disk holds, whatever the
+    flags of this call say.
+    """
+    made = json.loads(_need(dataset_dir(cfg) / "meta" / "synthetic.json", "dataset").read_text())["config"]
+    defaults = SyntheticConfig()
+    differ = [f"{k} {made[k]} (env: {getattr(defaults, k)})" for k in
+              ("noise", "paraphrase_prob", "distractor_prob", "min_length", "max_length")
+              if k in made and made[k] != getattr(defaults, k)]  # fmt: skip
+    if differ:
+        logger.warning(
+            "stage closed_loop: the policy's dataset was made with %s; the env draws its episodes with the "
+            "generator's defaults", ", ".join(differ),
+        )  # fmt: skip
+    return made
+
+
+def closed_loop_plan(cfg: DemoConfig) -> dict[str, Any]:
+    """What stage ``closed_loop`` evaluates: the checkpoint (its SHA-256), the verbs, episodes, env settings.
+
+    Written into its ``report.json``; a later run with another plan refuses that report instead of reusing it.
+    """
+    c = cfg.closed_loop
+    made = _policy_dataset(cfg)
+    weights = _need(policy_checkpoint(cfg) / "model.safetensors", "policy")
+    _need(cfg.output_dir / "policy" / "report.json", "policy")
+    unseen = [v for v in c.verbs if v not in made["verbs"]]
+    if unseen:
+        logger.warning("stage closed_loop: the policy's dataset has no episode of %s", unseen)
+    return {
+        "checkpoint": str(weights.parent),
+        "checkpoint_sha256": hashlib.sha256(weights.read_bytes()).hexdigest()[:16],
+        "verbs": list(c.verbs or made["verbs"]),
+        "episodes_per_verb": c.episodes_per_verb,
+        **{k: made[k] for k in ENV_FROM_DATASET},
+    }
+
+
+def closed_loop_eval_args(cfg: DemoConfig, plan: dict[str, Any], eval_dir: Path) -> list[str]:
+    """``lerobot-eval`` arguments of stage ``closed_loop``: the env shows what the policy's dataset showed."""
+    c = cfg.closed_loop
+    return [
+        f"--policy.path={plan['checkpoint']}",
+        "--policy.device=cpu",
+        "--env.type=salt_synthetic",
+        f"--env.verbs=[{','.join(v.replace(' ', '_') for v in plan['verbs'])}]",
+        f"--env.image_size={plan['image_size']}",
+        f"--env.distractors={str(plan['distractors']).lower()}",
+        f"--env.render_size={c.render_size}",
+        f"--eval.n_episodes={plan['episodes_per_verb']}",
+        f"--eval.batch_size={min(c.batch_size, plan['episodes_per_verb'])}",
+        "--eval.use_async_envs=false",
+        f"--output_dir={eval_dir}",
+    ]
+
+
+def _demo_wrote(log: Path) -> bool:
+    """Whether ``log`` is a log :func:`_run_lerobot` wrote (its first line is :data:`LOG_HEADER` ...)."""
+    if not log.is_file():
+        return False
+    with log.open() as f:
+        return f.readline().startswith(LOG_HEADER)
+
+
+def stage_closed_loop(cfg: DemoConfig) -> StageResult:
+    """Run the policy checkpoint in the env with ``lerobot-eval`` -> success k/n (Wilson 95%) and rollout videos.
+
+    Episodes: ids ``0..episodes_per_verb-1`` of every verb at the env's evaluation seed, which
+    ``SyntheticConfig`` refuses, so no training episode is among them. The env gets the policy's dataset's
+    image size and distractor setting (one camera, ``image_0``, as in the dataset). Per-verb rates and failure
+    flags: ``lerobot-salt-closed-loop-report`` (:func:`closed_loop_report`) in ``eval/``; the summary:
+    ``report.json``. An unfinished ``eval/`` is removed only when ``eval.log`` shows that the demo ran it.
+    """
+    from lerobot_salt.envs.synthetic.report import ClosedLoopReportConfig, closed_loop_report
+
+    out = closed_loop_dir(cfg)
+    report_path = out / "report.json"
+    plan = closed_loop_plan(cfg)
+    _check_made_from(report_path, plan)
+    if report_path.is_file():
+        logger.info("%s exists, skipped", report_path)
+        return out, True
+    eval_dir, log = out / "eval", out / "eval.log"
+    if eval_dir.exists():  # an earlier attempt died before its report (the env refuses a used episode log)
+        if not _demo_wrote(log):  # not a run of ours: never delete it
+            raise FileExistsError(
+                f"{eval_dir} exists but no demo run wrote it (no {log} of the demo's); choose another "
+                "--output_dir or remove it yourself"
+            )
+        logger.warning("stage closed_loop: removing the unfinished evaluation %s", eval_dir)
+        shutil.rmtree(eval_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    start = time.perf_counter()
+    _run_lerobot("lerobot-eval", closed_loop_eval_args(cfg, plan, eval_dir), log)
+    wall = time.perf_counter() - start
+    result = closed_loop_report(ClosedLoopReportConfig(eval_dir=eval_dir))
+    info = json.loads((eval_dir / "eval_info.json").read_text())
+    videos = {e["task_group"]: e["metrics"]["video_paths"] for e in info["per_task"]}
+    records = {(r["verb"], r["rollout"]): r for r in result["episodes"]}
+    shown = [(verb, k, Path(path)) for verb, paths in videos.items() for k, path in enumerate(paths)]
+    if not shown or not all(p.is_file() and p.stat().st_size > 0 for _, _, p in shown):
+        raise RuntimeError(f"lerobot-eval wrote no rollout video under {eval_dir / 'videos'}; log {log}")
+    # The video the summary names: the first successful episode's, else the first episode's.
+    verb, k, video = next(((v, k, p) for v, k, p in shown if records[(v, k)]["success"]), shown[0])
+    rec = records[(verb, k)]
+    overall = result["overall"]
+    report = {
+        **plan,
+        "eval_dir": str(eval_dir),
+        "episodes": overall["episodes"],
+        "success": overall["success"],
+        "outcome": overall["outcome"],
+        "manner": overall["manner"],
+        "failed_checks": overall["failed_checks"],
+        "per_verb": {v: [r["success"]["successes"], r["episodes"]] for v, r in result["verbs"].items()},
+        "video": str(video),
+        "video_episode": {
+            "verb": verb,
+            "rollout": k,
+            **{f: rec[f] for f in ("episode_id", "instruction", "success", "failed")},
+        },
+        "videos": len(shown),
+        "eval_s": info["overall"]["eval_s"],
+        "wall_s": round(wall, 2),
+    }
+    atomic_write_json(report_path, report)
+    s = overall["success"]
+    logger.info(
+        "closed loop: %d/%d successes, %.1f%% [%.1f, %.1f] (Wilson 95%%); video %s",
+        s["successes"], s["episodes"], 100 * s["rate"], 100 * s["ci_low"], 100 * s["ci_high"], video,
+    )  # fmt: skip
+    return out, False
+
+
 # ------------------------------------------------------------------------------------------------ summary
 def summary_text(cfg: DemoConfig) -> str | None:
-    """The demo's final table, from the outputs there are: the tokenizer comparison, the policy, the timings.
+    """The demo's final table from the outputs there are: tokenizers, policy, closed-loop success, timings.
 
     None when no stage output it reads exists yet.
     """
     compare_path = cfg.output_dir / "compare" / "compare.json"
     report_path = cfg.output_dir / "policy" / "report.json"
+    closed_path = closed_loop_dir(cfg) / "report.json"
     timings_path = cfg.output_dir / "timings.json"
     parts = []
     if compare_path.is_file():
@@ -573,6 +772,19 @@ def summary_text(cfg: DemoConfig) -> str | None:
             f"({len(r['episodes'])} episodes): token accuracy {r['token_accuracy']:.3f}, action L1 "
             f"{r['action_l1']:.4f} vs predict-the-mean {r['baseline_l1']:.4f}"
         )
+    if closed_path.is_file():
+        c = json.loads(closed_path.read_text())
+        s, n_verbs = c["success"], len(c["verbs"])
+        ep = c["video_episode"]
+        outcome = "succeeded" if ep["success"] else "failed: " + ", ".join(ep["failed"])
+        parts.append(
+            f"Closed loop (the policy in lerobot-eval --env.type=salt_synthetic, {c['episodes']} held-out "
+            f"evaluation episodes: {c['episodes_per_verb']} per verb x {n_verbs} verbs): success "
+            f"{s['successes']}/{s['episodes']} = {100 * s['rate']:.1f}% [{100 * s['ci_low']:.1f}, "
+            f"{100 * s['ci_high']:.1f}] (Wilson 95%); outcome ok {c['outcome']['successes']}, manner ok "
+            f"{c['manner']['successes']}\nRollout video: {c['video']} ({ep['verb']} episode {ep['episode_id']}, "
+            f"{outcome}; {c['videos']} videos in {Path(c['video']).parent.parent})"
+        )
     if not parts:
         return None
     if timings_path.is_file():
@@ -590,6 +802,7 @@ STAGES: dict[str, Callable[[DemoConfig], StageResult]] = {
     "tokenizers": stage_tokenizers,
     "compare": stage_compare,
     "policy": stage_policy,
+    "closed_loop": stage_closed_loop,
 }
 
 

@@ -1,6 +1,7 @@
 """The demo pipeline on a tiny config: every stage runs in order, writes real outputs, and is skipped on rerun."""
 
 import dataclasses
+import hashlib
 import json
 import math
 import sys
@@ -11,7 +12,9 @@ import pytest
 
 from lerobot_salt.analysis.probes import ProbeConfig
 from lerobot_salt.data.reading import split_episodes
+from lerobot_salt.data.synthetic import EVAL_SEED
 from lerobot_salt.data.verbs import VerbLabels
+from lerobot_salt.envs.simpler_report import wilson_interval
 from lerobot_salt.scripts import demo
 
 TINY = ["--dataset.num_episodes=40", "--dataset.image_size=32", "--dataset.min_episodes_per_verb=4",
@@ -22,7 +25,8 @@ TINY = ["--dataset.num_episodes=40", "--dataset.image_size=32", "--dataset.min_e
         "--tokenizers.steps=5", "--tokenizers.batch_size=8", "--tokenizers.codebook_size=16",
         "--tokenizers.encoder_hidden=[32]", "--tokenizers.fast_vocab_size=128",
         "--probe.num_folds=2", "--probe.max_epochs=3", "--probe_tokenizers=[bin,fast,vqvae,salt]",
-        "--policy.steps=4", "--policy.batch_size=4", "--policy.eval_max_frames=16"]  # fmt: skip
+        "--policy.steps=4", "--policy.batch_size=4", "--policy.eval_max_frames=16",
+        "--closed_loop.verbs=[put,push]", "--closed_loop.episodes_per_verb=2", "--closed_loop.render_size=64"]  # fmt: skip
 
 
 def _baseline_l1(root, episodes, frames: int, chunk: int = 8) -> float:
@@ -107,6 +111,40 @@ def test_demo_runs_every_stage_and_resumes(tmp_path, monkeypatch, capsys):
     ).is_file()
     assert (out / "backbones" / "dino" / "config.json").is_file()
 
+    # Closed loop: lerobot-eval ran that checkpoint in the env on 2 evaluation episodes of put and push, at the
+    # dataset's 32 px with its distractors; its own eval_info and the env's episode log give the same count.
+    closed = json.loads((out / "closed_loop" / "report.json").read_text())
+    eval_dir = out / "closed_loop" / "eval"
+    header = (out / "closed_loop" / "eval.log").read_text().splitlines()[0]
+    assert header.startswith(demo.LOG_HEADER) and "lerobot-eval" in header
+    for flag in ("--env.type=salt_synthetic", "--env.verbs=[put,push]", "--env.image_size=32",
+                 "--env.distractors=true", "--eval.n_episodes=2", "--eval.batch_size=2"):  # fmt: skip
+        assert f" {flag} " in f"{header} ", flag
+    assert (
+        f"--policy.path={out / 'policy' / 'train' / 'checkpoints' / 'last' / 'pretrained_model'} " in header
+    )
+    info = json.loads((eval_dir / "eval_info.json").read_text())
+    successes = {e["task_group"]: e["metrics"]["successes"] for e in info["per_task"]}
+    assert sorted(successes) == ["push", "put"] and all(len(v) == 2 for v in successes.values())
+    log = [json.loads(line) for line in (eval_dir / "episodes.jsonl").read_text().splitlines()]
+    assert sorted((r["verb"], r["episode_id"]) for r in log) == [
+        ("push", 0),
+        ("push", 1),
+        ("put", 0),
+        ("put", 1),
+    ]
+    assert {r["eval_seed"] for r in log} == {EVAL_SEED}  # held-out: no dataset can be made with this seed
+    k = sum(sum(v) for v in successes.values())
+    assert closed["episodes"] == 4 and closed["success"]["successes"] == k == sum(r["success"] for r in log)
+    assert (closed["success"]["ci_low"], closed["success"]["ci_high"]) == pytest.approx(wilson_interval(k, 4))
+    assert closed["per_verb"] == {v: [sum(ok), 2] for v, ok in successes.items()}
+    assert (closed["image_size"], closed["distractors"], closed["verbs"]) == (32, True, ["put", "push"])
+    video = Path(closed["video"])
+    assert video.parent.parent == eval_dir / "videos" and closed["videos"] == 4
+    head = video.read_bytes()[:12]
+    assert video.stat().st_size > 1000 and head[4:8] == b"ftyp"  # an mp4 container, not an empty file
+    assert closed["video_episode"]["verb"] in ("put", "push")
+
     timings = json.loads((out / "timings.json").read_text())
     assert list(timings) == [*demo.STAGES, "total"] and all(v > 0 for v in timings.values())
     assert timings["total"] == pytest.approx(sum(timings[s] for s in demo.STAGES), abs=0.05)
@@ -117,6 +155,12 @@ def test_demo_runs_every_stage_and_resumes(tmp_path, monkeypatch, capsys):
     assert f"SALT - VQ-VAE: macro-F1 {gain:+.1f} points" in summary
     assert f"action L1 {report['action_l1']:.4f} vs predict-the-mean {report['baseline_l1']:.4f}" in summary
     assert f"total {timings['total']:.1f}" in summary
+    s = closed["success"]
+    assert (
+        f"4 held-out evaluation episodes: 2 per verb x 2 verbs): success {k}/4 = {100 * k / 4:.1f}% "
+        f"[{100 * s['ci_low']:.1f}, {100 * s['ci_high']:.1f}] (Wilson 95%)"
+    ) in summary
+    assert f"Rollout video: {video} (" in summary
 
     outputs = [
         out / "dataset" / "meta" / "info.json",
@@ -126,12 +170,14 @@ def test_demo_runs_every_stage_and_resumes(tmp_path, monkeypatch, capsys):
         *(out / "tokenizers" / n / "metrics.json" for n in rows),
         out / "compare" / "compare.json",
         out / "policy" / "report.json",
+        out / "closed_loop" / "report.json",
+        video,
     ]
     stamps = {p: p.stat().st_mtime_ns for p in outputs}
     capsys.readouterr()
     _run(monkeypatch, f"--output_dir={out}", *TINY)  # resumes: nothing is redone
     assert {p: p.stat().st_mtime_ns for p in outputs} == stamps
-    assert capsys.readouterr().err.count("skipped") == 3 + 1 + 4 + 1 + 1
+    assert capsys.readouterr().err.count("skipped") == 3 + 1 + 4 + 1 + 1 + 1
     assert json.loads((out / "timings.json").read_text()) == timings  # skipped stages keep their real cost
 
     (out / "compare" / "compare.json").unlink()  # a missing stage output is redone alone
@@ -139,6 +185,19 @@ def test_demo_runs_every_stage_and_resumes(tmp_path, monkeypatch, capsys):
     again = json.loads((out / "compare" / "compare.json").read_text())
     assert again["tokenizers"] == cmp["tokenizers"]  # the probe is seeded: same numbers
     assert (out / "tokenizers" / "salt" / "metrics.json").stat().st_mtime_ns == stamps[outputs[7]]
+
+    # Another evaluation plan never reuses (or deletes) the old one's report.
+    with pytest.raises(
+        FileExistsError, match=r"closed_loop was made from other data \(episodes_per_verb 2 \(now 3\)"
+    ):
+        _run(
+            monkeypatch,
+            f"--output_dir={out}",
+            *TINY,
+            "--closed_loop.episodes_per_verb=3",
+            "--stages=[closed_loop]",
+        )
+    assert (out / "closed_loop" / "report.json").stat().st_mtime_ns == stamps[outputs[-2]]
 
     with pytest.raises(
         FileExistsError, match="seed: 0"
@@ -271,7 +330,7 @@ def test_the_policy_stage_never_deletes_a_train_folder_it_did_not_write(tmp_path
     (demo.lm_dir(cfg) / demo.BUILD_INFO_NAME).write_text("{}")
     monkeypatch.setattr(demo, "heldout_split", lambda cfg: ([0], [1]))
     monkeypatch.setattr(demo, "build_tiny_vision_towers", lambda root: [root / "dino", root / "siglip"])
-    monkeypatch.setattr(demo, "_run_lerobot_train", lambda *args: pytest.fail("must not train"))
+    monkeypatch.setattr(demo, "_run_lerobot", lambda *args: pytest.fail("must not train"))
     foreign = tmp_path / "policy" / "train"
     foreign.mkdir(parents=True)
     (foreign / "notes.txt").write_text("mine")
@@ -293,3 +352,66 @@ def test_comparison_table_marks_tokenizers_the_probe_skipped():
     assert demo.DemoConfig().probe_tokenizers == ["fast", "vqvae", "salt"]
     with pytest.raises(ValueError, match="Unknown tokenizer 'vq'"):
         demo.DemoConfig(probe_tokenizers=["vq"])
+
+
+def _fake_policy_outputs(tmp_path) -> demo.DemoConfig:
+    """What stage closed_loop reads: the dataset's generator record, a checkpoint and the policy report."""
+    cfg = demo.DemoConfig(output_dir=tmp_path, stages=["closed_loop"])
+    (tmp_path / "dataset" / "meta").mkdir(parents=True)
+    made = {"config": {"image_size": 48, "distractors": False, "verbs": ["put", "pick up"]}}
+    (tmp_path / "dataset" / "meta" / "synthetic.json").write_text(json.dumps(made))
+    demo.policy_checkpoint(cfg).mkdir(parents=True)
+    (demo.policy_checkpoint(cfg) / "model.safetensors").write_bytes(b"weights")
+    (tmp_path / "policy" / "report.json").write_text("{}")
+    return cfg
+
+
+def test_the_closed_loop_stage_shows_the_env_what_the_policy_trained_on(tmp_path):
+    cfg = _fake_policy_outputs(tmp_path)
+    plan = demo.closed_loop_plan(cfg)
+    assert (plan["verbs"], plan["image_size"], plan["distractors"]) == (["put", "pick up"], 48, False)
+    assert plan["checkpoint_sha256"] == hashlib.sha256(b"weights").hexdigest()[:16]
+    args = demo.closed_loop_eval_args(cfg, plan, tmp_path / "eval")
+    for flag in ("--env.verbs=[put,pick_up]", "--env.image_size=48", "--env.distractors=false",
+                 "--eval.n_episodes=5", "--eval.batch_size=5", "--eval.use_async_envs=false"):  # fmt: skip
+        assert flag in args, flag
+    one = demo.DemoConfig(output_dir=tmp_path, closed_loop=demo.DemoClosedLoopConfig(episodes_per_verb=1))
+    assert "--eval.batch_size=1" in demo.closed_loop_eval_args(one, demo.closed_loop_plan(one), tmp_path)
+    (demo.policy_checkpoint(cfg) / "model.safetensors").unlink()
+    with pytest.raises(FileNotFoundError, match="run stage `policy` first"):
+        demo.run_stages(cfg)
+
+
+def test_the_closed_loop_stage_never_deletes_an_eval_folder_it_did_not_write(tmp_path, monkeypatch):
+    cfg = _fake_policy_outputs(tmp_path)
+    foreign = tmp_path / "closed_loop" / "eval"
+    foreign.mkdir(parents=True)
+    (foreign / "notes.txt").write_text("mine")
+    (tmp_path / "closed_loop" / "eval.log").write_text("someone else's log\n")
+    monkeypatch.setattr(demo, "_run_lerobot", lambda *args: pytest.fail("must not evaluate"))
+    with pytest.raises(FileExistsError, match="no demo run wrote it"):
+        demo.run_stages(cfg)
+    assert (foreign / "notes.txt").read_text() == "mine"
+
+    # The demo's own unfinished run (its log's header) is removed and run again.
+    (tmp_path / "closed_loop" / "eval.log").write_text(demo.LOG_HEADER + "lerobot-eval ...\n")
+    ran = []
+
+    def fake_eval(name, args, log):
+        ran.append((name, foreign.exists()))
+        raise RuntimeError("stop here")
+
+    monkeypatch.setattr(demo, "_run_lerobot", fake_eval)
+    with pytest.raises(RuntimeError, match="stop here"):
+        demo.run_stages(cfg)
+    assert ran == [("lerobot-eval", False)]
+
+
+def test_closed_loop_flags_are_checked():
+    with pytest.raises(ValueError, match=r"--closed_loop.verbs.*Did you mean 'push'"):
+        demo.DemoClosedLoopConfig(verbs=["psuh"])
+    with pytest.raises(ValueError, match="episodes_per_verb and --closed_loop.batch_size must be >= 1"):
+        demo.DemoClosedLoopConfig(episodes_per_verb=0)
+    assert demo.DemoClosedLoopConfig(verbs=["pick_up"]).verbs == ["pick up"]
+    with pytest.raises(FileNotFoundError, match="run stage `dataset` first"):
+        demo.run_stages(demo.DemoConfig(output_dir=Path("/nonexistent_demo"), stages=["closed_loop"]))
