@@ -9,7 +9,6 @@ units: gripper 0 / 1 and ``act_scale``, nearest code by ``torch.cdist`` as vecto
 """
 
 import json
-import subprocess
 import sys
 from pathlib import Path
 
@@ -30,7 +29,6 @@ from lerobot_salt.tokenizers.minivla_interop import (
 )
 from lerobot_salt.tokenizers.normalization import canonicalize
 
-ROOT = Path(__file__).resolve().parents[2]
 T, D, G, K, LATENT, HIDDEN = 4, 3, 3, 16, 12, 10
 GRIPPER = 2
 
@@ -285,19 +283,31 @@ def test_pickled_code_is_refused(tmp_path):
         import_minivla_vq(root)
 
 
-def test_cli(tmp_path):
+def test_cli_parses_and_imports(tmp_path, monkeypatch, capsys):
+    """The CLI's parser path (LeRobot's parser.wrap on run_import, as main() calls it) in this process."""
+    from lerobot.configs import parser
+
+    from lerobot_salt.scripts import run_cli
+
     root, ref = write_checkpoint(tmp_path / "vq", act_scale=2.0)
     stats_file = tmp_path / "dataset_statistics.json"
     stats_file.write_text(
         json.dumps({"x": {"action": {"q01": [-1, -1, 0], "q99": [1, 1, 1], "mask": [1, 1, 0]}}})
     )
     out = tmp_path / "ours"
-    cmd = [
-        sys.executable, "-m", "lerobot_salt.tokenizers.minivla_interop", f"--import_from={root}",
-        f"--dataset_statistics={stats_file}", f"--gripper_dims=[{GRIPPER}]", f"--output_dir={out}",
+    argv = [
+        "lerobot-salt-minivla-interop", f"--import_from={root}", f"--dataset_statistics={stats_file}",
+        f"--gripper_dims=[{GRIPPER}]", f"--output_dir={out}",
     ]  # fmt: skip
-    done = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, timeout=300)
-    assert done.returncode == 0, done.stderr[-2000:]
+    monkeypatch.setattr(sys, "argv", argv)
+    run_cli(parser.wrap()(run_import))
     tok = ActionTokenizer.from_pretrained(out)
     x = chunks(32, seed=3)
     assert torch.equal(tok.encode(x).ids, reference_codes(ref, x, unit=True))
+    monkeypatch.setattr(sys, "argv", [*argv[:1], f"--import_from={tmp_path / 'missing'}", *argv[2:]])
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as done:
+        run_cli(parser.wrap()(run_import))
+    err = capsys.readouterr().err
+    assert done.value.code == 1 and err.count("\n") == 1 and err.startswith("error: ")
+    assert "missing: no such directory" in err and not (tmp_path / "missing").exists()
