@@ -45,6 +45,14 @@ batch. Episodes whose instruction is empty or missing are excluded from ``L_alig
 reconstruction) and counted; instructions longer than ``align.max_instruction_tokens`` are truncated and
 counted.
 
+**Several processes** (``accelerate launch``, each process a share of the batch's episodes): ``L_align`` is
+each process's share of the global batch's mean (per token or per episode, as ``ce_reduction`` says;
+:func:`lerobot_salt.optim.mean_share`) and the gain is initialised from the RMS of every process's latents,
+so W processes train as one process with the whole batch (the VQ-VAE part likewise,
+:mod:`lerobot_salt.tokenizers.rvq`). Each process runs its own copy of the frozen LM. Exception:
+``prefix_noise`` > 0 draws each process's noise (and its RMS) from its share alone, a different but equally
+valid sample than one process would draw.
+
 After training the LM is dropped: the saved artifact is a plain ``vqvae`` tokenizer (type ``"vqvae"``), which
 a policy cannot tell from a VQ-VAE except by quality.
 
@@ -60,7 +68,6 @@ from dataclasses import dataclass, field, fields
 from typing import NamedTuple
 
 import torch
-import torch.distributed as dist
 from torch import nn
 
 from lerobot_salt.lm.soft_prefix import (
@@ -75,7 +82,7 @@ from lerobot_salt.lm.soft_prefix import (
     sinusoidal_positions,
     target_token_nll,
 )
-from lerobot_salt.optim import is_distributed
+from lerobot_salt.optim import all_sum, is_distributed, mean_share
 from lerobot_salt.tokenizers.base import ActionTokenizer, TokenizerConfig, TrainingObjective
 from lerobot_salt.tokenizers.chunking import Episode, EpisodeBatch, evenly_spaced
 from lerobot_salt.tokenizers.vqvae import VQVAEConfig, VQVAETokenizer
@@ -303,6 +310,8 @@ class SaltObjective(TrainingObjective):
         tgt = self.frozen.targets(batch.tasks)
         rows = torch.nonzero(tgt.has_text).flatten()  # episodes that have an instruction
         if rows.numel() == 0:
+            if self.training:
+                mean_share(0, device)  # the other processes' share of the global mean waits on this count
             zero = self.log_gain * 0.0  # keeps every parameter in the graph (DDP) at value 0
             empty = TokenNLL(latents.new_zeros(0), torch.zeros(0, dtype=torch.long, device=device))
             return AlignmentOutput(zero, empty, 0, tgt.n_empty, tgt.n_truncated, n_capped)
@@ -318,15 +327,18 @@ class SaltObjective(TrainingObjective):
         nll = target_token_nll(lm, inputs)
         token_nll = TokenNLL(nll.nll, rows_d[nll.row])  # rows back to batch positions
         loss = reduce_token_nll(nll.nll, nll.row, int(rows.numel()), self.align.ce_reduction)
+        if self.training:  # several processes: this one's share of the global batch's mean (else * 1.0)
+            units = nll.nll.numel() if self.align.ce_reduction == "token" else int(nll.row.unique().numel())
+            loss = loss * mean_share(units, device)
         return AlignmentOutput(loss, token_nll, int(rows.numel()), tgt.n_empty, tgt.n_truncated, n_capped)
 
     @torch.no_grad()
     def _init_gain(self, latents: torch.Tensor) -> None:
-        """Set g so the prefix content has the RMS of the LM's input embeddings (mean over processes)."""
+        """Set g so the prefix content has the RMS of the LM's input embeddings (over every process's latents)."""
         rms = latents.float().pow(2).mean().sqrt().clamp_min(1e-8)
-        if is_distributed():
-            dist.all_reduce(rms)
-            rms /= dist.get_world_size()
+        if is_distributed():  # the global batch's RMS, as one process holding it would compute
+            sq, n = all_sum([float(latents.double().pow(2).sum()), float(latents.numel())], latents.device)
+            rms = torch.tensor(math.sqrt(sq / n)).clamp_min(1e-8)
         self.log_gain.fill_(math.log(self.frozen.embedding_rms) - float(rms.log()))
         self.gain_initialized.fill_(True)
 

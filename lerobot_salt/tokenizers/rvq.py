@@ -21,8 +21,14 @@ residuals (as in Jukebox / vector-quantize-pytorch's ``threshold_ema_dead_code``
 In both modes the output's value is exactly ``sum_g c_g[k_g]`` (equal to :meth:`get_output_from_indices`), and
 ``commit_loss = commitment_weight * sum_g mean ||r_g - sg(c_g[k_g])||^2`` pulls the encoder towards its codes.
 EMA state (``cluster_size``, ``embed_avg``, ``initted``) is kept in buffers, so ``state_dict`` restores it
-exactly. Under ``torch.distributed`` the EMA statistics are all-reduced and k-means / re-seeded codes are
-broadcast from rank 0, so every process holds the same codebooks.
+exactly.
+
+**Several processes** (``torch.distributed``, each holding a share of the batch): the EMA counts and sums are
+all-reduced, k-means runs on the rows of every process (in rank order) and a dead code is re-seeded from a
+row of any process, both picked by rank 0 and broadcast; the commitment / codebook losses are each process's
+share of the global batch's mean (:func:`lerobot_salt.optim.mean_share`). So every process holds the same
+codebooks, and W processes train as one process with the concatenated batch would (up to float rounding).
+Only a training-mode forward communicates.
 
 Axis letters: B batch, G residual groups (7), K codes per group (256).
 """
@@ -36,7 +42,7 @@ import torch.distributed as dist
 import torch.nn.functional as F  # noqa: N812
 from torch import nn
 
-from lerobot_salt.optim import is_distributed
+from lerobot_salt.optim import gather_rows, is_distributed, mean_share
 
 # Laplace smoothing constant of the EMA cluster sizes (VQ-VAE / Sonnet's epsilon).
 LAPLACE_EPS = 1e-5
@@ -171,6 +177,8 @@ class ResidualVQ(nn.Module):
         ids = torch.stack(indices, dim=1)  # (B, G)
         perplexity, usage = code_histogram_metrics(ids, self.codebook_size)
         quantized = q_total + (x - x.detach())  # value: the code sum; gradient: identity to x (STE)
+        share = mean_share(x.shape[0], x.device) if update else 1.0  # 1.0 in a single process
+        commit, cb_loss = commit * share, cb_loss * share
         return RVQOutput(quantized, ids, self.commitment_weight * commit, cb_loss, perplexity, usage)
 
     @torch.no_grad()
@@ -227,9 +235,10 @@ class ResidualVQ(nn.Module):
         if self.threshold_dead_code <= 0:
             return
         dead = self.cluster_size[g] < self.threshold_dead_code  # (K,)
-        n_dead = int(dead.sum())
+        n_dead = int(dead.sum())  # the same on every process: cluster_size is all-reduced
         if n_dead == 0:
             return
+        residual = gather_rows(residual)  # the global batch's rows (this process's alone outside a group)
         # Indices drawn on the CPU generator: identical across devices and restored with the RNG state.
         pick = torch.randint(residual.shape[0], (n_dead,)).to(residual.device)
         self.codebooks.data[g, dead] = residual[pick]
@@ -239,8 +248,11 @@ class ResidualVQ(nn.Module):
 
     @torch.no_grad()
     def _kmeans_init_all(self, x: torch.Tensor) -> None:
-        """Initialise every group by k-means on its residuals of ``x`` (B, dim), group after group."""
-        residual = x
+        """Initialise every group by k-means on its residuals of ``x`` (B, dim), group after group.
+
+        Under ``torch.distributed`` on the rows of every process; rank 0's result is broadcast.
+        """
+        residual = gather_rows(x)
         for g in range(self.num_quantizers):
             centroids, counts = kmeans(residual, self.codebook_size, self.kmeans_iters)
             self.codebooks.data[g] = centroids

@@ -29,6 +29,16 @@ Checkpoints (written atomically: a ``.partial`` directory renamed into place, th
 
 Batches are a pure function of (seed, step): epoch ``e`` visits the train episodes in
 ``randperm(seed + e)`` order, so a resumed run sees exactly the batches the uninterrupted run would.
+
+**Several processes** (``accelerate launch --multi_gpu --num_processes=W``, also on CPU with gloo, or several
+machines): ``--batch_size`` is the global batch. Process ``r`` takes the ``r``-th contiguous slice of each
+step's episodes, so the slices in rank order are the one-process batch; each loss is the process's share of
+the global batch's mean, the EMA statistics are all-reduced and k-means / dead-code re-seeding read every
+process's rows (:mod:`lerobot_salt.optim`, :mod:`lerobot_salt.tokenizers.rvq`). W processes therefore train
+as one process with the whole batch would, up to float rounding (``tests/tokenizers/test_training_distributed.py``
+checks codebooks and losses). The logged loss and loss terms are the global batch's; per-batch code
+perplexity / usage and counts are the mean over processes of each process's values. Only the main process
+evaluates and writes files (checkpoints atomically, as in a single process).
 """
 
 from __future__ import annotations
@@ -507,6 +517,31 @@ def episode_batch_indices(n_episodes: int, batch_size: int, step: int, seed: int
     return perm[i * batch_size : (i + 1) * batch_size].tolist()
 
 
+def process_slice(picked: list[int], rank: int, world: int) -> list[int]:
+    """Process ``rank``'s contiguous slice of a step's episodes (sizes differ by at most one).
+
+    Concatenated in rank order the slices are ``picked``, so every statistic read over all processes' rows
+    (k-means, re-seeding) sees the one-process batch in its order.
+    """
+    n = len(picked)
+    return picked[rank * n // world : (rank + 1) * n // world]
+
+
+def accelerate_cpu() -> bool:
+    """Whether accelerate must be told ``cpu=True``: several processes, no device with a distributed backend.
+
+    ``accelerate launch --multi_gpu`` (torchrun) on a machine without GPUs otherwise gives W processes that each
+    think they are alone (accelerate's ``DistributedType.NO``) and would train W copies writing one
+    ``output_dir``; with ``cpu=True`` they form a gloo group, as ``lerobot-train --policy.device=cpu`` does.
+    """
+    from accelerate.utils import get_distributed_backend, get_torch_accelerator_backend
+
+    if int(os.environ.get("WORLD_SIZE", "1")) <= 1:
+        return False
+    device_type, _ = get_torch_accelerator_backend()
+    return get_distributed_backend(device_type) is None
+
+
 def learning_rate(cfg: TrainTokenizerConfig, step: int) -> float:
     """Learning rate of optimizer step ``step`` (0-based): linear warmup, then cosine to ``lr * min_lr_ratio``.
 
@@ -556,7 +591,7 @@ def train_objective(
     """
     from accelerate import Accelerator
 
-    accelerator = Accelerator()
+    accelerator = Accelerator(cpu=accelerate_cpu())
     if min(cfg.batch_size, len(train)) < accelerator.num_processes:
         raise ValueError(
             f"each of the {accelerator.num_processes} processes needs an episode per step: got batch_size "
@@ -577,7 +612,7 @@ def train_objective(
         range(start, cfg.steps), initial=start, total=cfg.steps, disable=not accelerator.is_main_process
     )
     for step in bar:
-        picked = episode_batch_indices(len(train), cfg.batch_size, step, cfg.seed)[rank::world]
+        picked = process_slice(episode_batch_indices(len(train), cfg.batch_size, step, cfg.seed), rank, world)
         batch = collate_episodes([train[i] for i in picked], tokenizer.stats, tokenizer.config.chunk_size)
         for group in optimizer.param_groups:
             group["lr"] = learning_rate(cfg, step)
@@ -588,21 +623,24 @@ def train_objective(
             accelerator.clip_grad_norm_(params, cfg.grad_clip_norm)
         optimizer.step()
         done = step + 1
-        if accelerator.is_main_process:
-            bar.set_postfix(loss=f"{float(loss.detach()):.4f}")
-            if done % cfg.log_freq == 0 or done == cfg.steps:
-                history["train"].append({"step": done, "loss": float(loss.detach()), **metrics})
-                logger.info("step %d loss %.4f %s", done, float(loss.detach()), _short(metrics))
+        if done % cfg.log_freq == 0 or done == cfg.steps:  # the same steps on every process (a collective)
+            loss_value, metrics = global_metrics(float(loss.detach()), metrics, accelerator)
+            if accelerator.is_main_process:
+                bar.set_postfix(loss=f"{loss_value:.4f}")
+                history["train"].append({"step": done, "loss": loss_value, **metrics})
+                logger.info("step %d loss %.4f %s", done, loss_value, _short(metrics))
                 if tracker is not None:
-                    row = {"loss": float(loss.detach()), "lr": learning_rate(cfg, step), **metrics}
-                    tracker.log_dict(row, done)
-            if val_batch is not None and ((cfg.eval_freq and done % cfg.eval_freq == 0) or done == cfg.steps):
-                scores = evaluate_reconstruction(tokenizer, val_batch)
-                history["val"].append({"step": done, **scores})
-                logger.info("step %d held-out %s", done, _short(scores))
-                if tracker is not None:
-                    tracker.log_dict(scores, done, mode="eval")
-                warn_on_collapse(scores, cfg.collapse_perplexity, "held-out")
+                    tracker.log_dict({"loss": loss_value, "lr": learning_rate(cfg, step), **metrics}, done)
+        evaluate = val_batch is not None and (
+            (cfg.eval_freq and done % cfg.eval_freq == 0) or done == cfg.steps
+        )
+        if evaluate and accelerator.is_main_process:
+            scores = evaluate_reconstruction(tokenizer, val_batch)
+            history["val"].append({"step": done, **scores})
+            logger.info("step %d held-out %s", done, _short(scores))
+            if tracker is not None:
+                tracker.log_dict(scores, done, mode="eval")
+            warn_on_collapse(scores, cfg.collapse_perplexity, "held-out")
         if (cfg.save_freq and done % cfg.save_freq == 0) or done == cfg.steps:
             accelerator.wait_for_everyone()
             if accelerator.is_main_process:
@@ -611,6 +649,19 @@ def train_objective(
                 )
     accelerator.wait_for_everyone()
     return history
+
+
+def global_metrics(loss: float, metrics: dict[str, float], accelerator) -> tuple[float, dict[str, float]]:
+    """The step's loss and metrics, each the mean over processes (unchanged in a single process).
+
+    Each process's loss terms are its share of the global batch's mean, so their mean over processes is that
+    global mean; every process must call this at the same step with the same metric names.
+    """
+    if accelerator.num_processes == 1:
+        return loss, metrics
+    values = torch.tensor([loss, *metrics.values()], dtype=torch.float64, device=accelerator.device)
+    mean = accelerator.reduce(values, reduction="mean").tolist()
+    return mean[0], dict(zip(metrics, mean[1:], strict=True))
 
 
 def _short(metrics: dict[str, float]) -> str:
@@ -667,11 +718,13 @@ def run(cfg: TrainTokenizerConfig) -> dict[str, Any]:
     from accelerate.utils import set_seed
 
     out_dir = Path(cfg.output_dir)
+    state = PartialState(cpu=accelerate_cpu())  # the process group (one process: nothing to join)
     check_output_dir(cfg)
     set_seed(cfg.seed)
     train, val = prepare_data(cfg)  # before creating output_dir: a mistyped dataset leaves nothing behind
+    state.wait_for_everyone()  # every process has checked output_dir before the main one writes to it
     out_dir.mkdir(parents=True, exist_ok=True)
-    tracker = make_logger(cfg, _config_json(cfg)) if PartialState().is_main_process else None
+    tracker = make_logger(cfg, _config_json(cfg)) if state.is_main_process else None
     try:
         final = _fit_or_train(cfg, train, val, tracker)
     except BaseException:

@@ -32,6 +32,7 @@ from typing import NamedTuple
 import torch
 from torch import nn
 
+from lerobot_salt.optim import mean_share
 from lerobot_salt.tokenizers.base import (
     ActionTokenizer,
     Decoded,
@@ -192,7 +193,10 @@ class VQVAETokenizer(ActionTokenizer):
         out = output if output is not None else self(batch.chunks)
         mask = batch.step_mask.unsqueeze(-1).to(out.reconstruction.dtype)  # (C, T, 1)
         err = (out.reconstruction - batch.chunks).abs() * mask  # (C, T, D)
-        recon = err.sum() / (mask.sum() * self.config.action_dim).clamp_min(1.0)
+        count = mask.sum() * self.config.action_dim
+        recon = err.sum() / count.clamp_min(1.0)
+        if self.training:  # several processes: this one's share of the global batch's mean (else * 1.0)
+            recon = recon * mean_share(float(count), recon.device)
         loss = recon + out.rvq.commit_loss + out.rvq.codebook_loss
         metrics = {
             "recon_l1": float(recon.detach()),
