@@ -33,12 +33,15 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from shapes import QWEN25_05B  # a sibling: benchmarks/ is sys.path[0] when this runs as a script
 
 # Dense bf16 peak (TFLOP/s) of GPUs we quote MFU for.
 PEAK_BF16_TFLOPS = {"H100": 989.0, "H200": 989.0, "A100": 312.0}
+# Qwen2.5-0.5B's shape (benchmarks/shapes.py holds the whole config), in tiny_qwen2_config's arguments.
 QWEN05B = {
-    "hidden_size": 896, "num_hidden_layers": 24, "num_attention_heads": 14, "num_key_value_heads": 2,
-    "intermediate_size": 4864, "vocab_size": 151936, "max_position_embeddings": 32768,
+    k: QWEN25_05B[k]
+    for k in ("hidden_size", "num_hidden_layers", "num_attention_heads", "num_key_value_heads",
+              "intermediate_size", "vocab_size", "max_position_embeddings")
 }  # fmt: skip
 
 
