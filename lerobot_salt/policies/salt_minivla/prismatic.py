@@ -147,10 +147,8 @@ class PrismaticVLM:
                     f"{record['image_size']}; name towers of that input size in vision_backbones"
                 )
             record.update(image_size=[size, size], image_mean=list(mean), image_std=list(std))
-            if kind == "siglip":
-                record["config"]["hidden_act"] = (
-                    "gelu"  # timm's nn.GELU (erf), not transformers' tanh approximation
-                )
+            if kind == "siglip":  # timm's nn.GELU (erf), not transformers' tanh approximation
+                record["config"]["hidden_act"] = "gelu"
             if self.has_vision:
                 self._fit_tower_record(prefix, kind, name, record)
         embed = self._get(LLM, "llm.model.embed_tokens.weight")
