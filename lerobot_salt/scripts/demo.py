@@ -704,7 +704,9 @@ def stage_closed_loop(cfg: DemoConfig) -> StageResult:
     info = json.loads((eval_dir / "eval_info.json").read_text())
     videos = {e["task_group"]: e["metrics"]["video_paths"] for e in info["per_task"]}
     records = {(r["verb"], r["rollout"]): r for r in result["episodes"]}
-    shown = [(verb, k, Path(path)) for verb, paths in videos.items() for k, path in enumerate(paths)]
+    # Video k of a verb is its rollout k; lerobot-eval also renders the surplus rollouts of a last batch, which
+    # it does not count: those videos are left out.
+    shown = [(v, k, Path(p)) for v, paths in videos.items() for k, p in enumerate(paths) if (v, k) in records]
     if not shown or not all(p.is_file() and p.stat().st_size > 0 for _, _, p in shown):
         raise RuntimeError(f"lerobot-eval wrote no rollout video under {eval_dir / 'videos'}; log {log}")
     # The video the summary names: the first successful episode's, else the first episode's.
