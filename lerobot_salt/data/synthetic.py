@@ -69,16 +69,18 @@ from lerobot_salt.data.schema import ACTION_KEY, FPS, IMAGE_KEY, ROBOT_TYPE, STA
 from lerobot_salt.data.synthetic_io import SYNTHETIC_FILE, dataset_features, write_fast, write_lerobot
 from lerobot_salt.data.synthetic_motion import MOTION_ONLY_GROUPS, VERB_SCRIPTS, Script, fit_length, rollout
 from lerobot_salt.data.synthetic_render import render_frames
+from lerobot_salt.data.synthetic_scene import Distractor, Scene, as_scene
 from lerobot_salt.data.verbs import VerbLabels
 from lerobot_salt.envs.synthetic.world import GRIPPER_NOISE, run_actions, world_state
 
 __all__ = [
-    "ACTION_KEY", "DIRECTION_WORDS", "EVAL_SEED", "FPS", "GENERATOR_VERSION", "IMAGE_KEY", "INSTRUCTION_TEMPLATES",
-    "MOTION_ONLY_GROUPS", "PREFIXES", "ROBOT_TYPE", "ROTATION_WORDS", "STATE_KEY", "STATE_NAMES", "SUFFIXES",
-    "SYNTHETIC_FILE", "VERB_CLASSES", "VERB_KIND", "VERB_WEIGHTS", "VOCABULARY", "SyntheticConfig",
-    "dataset_features", "episode_rng", "episode_verbs", "generate_episode",
-    "generator_config", "instruction_corpus", "make_dataset", "make_instruction", "plan_episode",
-    "ensure_dataset", "render_frames", "sample_scene", "verb_counts",
+    "ACTION_KEY", "DIRECTION_WORDS", "EVAL_SEED", "FPS", "GENERATOR_VERSION", "IMAGE_KEY",
+    "INSTRUCTION_TEMPLATES", "MOTION_ONLY_GROUPS", "PREFIXES", "ROBOT_TYPE", "ROTATION_WORDS", "STATE_KEY",
+    "STATE_NAMES", "SUFFIXES", "SYNTHETIC_FILE", "VERB_CLASSES", "VERB_KIND", "VERB_WEIGHTS", "VOCABULARY",
+    "as_scene", "dataset_features", "Distractor", "ensure_dataset", "episode_rng", "episode_verbs",
+    "fill_template", "generate_episode", "generator_config", "instruction_corpus", "make_dataset",
+    "make_instruction", "plan_episode", "render_frames", "sample_scene", "Scene", "SyntheticConfig",
+    "verb_counts",
 ]  # fmt: skip
 
 logger = logging.getLogger(__name__)
@@ -285,7 +287,7 @@ def _sample_goal(rng: np.random.Generator, o: np.ndarray, dist: tuple[float, flo
             return d
 
 
-def sample_scene(rng: np.random.Generator, verb: str) -> dict:
+def sample_scene(rng: np.random.Generator, verb: str) -> Scene:
     """Object, goal and per-episode heights; verbs of one motion-only group draw them identically."""
     kind = VERB_KIND[verb]
     things, places = VOCABULARY[kind]
@@ -294,23 +296,20 @@ def sample_scene(rng: np.random.Generator, verb: str) -> dict:
     if verb in ("pick up", "reach", "flip", "turn"):  # in place: no goal
         loc = ""
     height = rng.uniform(0.025, 0.04)
-    sc = {
-        "verb": verb, "kind": kind, "obj": obj, "loc": loc,
-        "obj_color": np.array(things[obj], dtype=float),
-        "loc_color": np.array(places[loc], dtype=float) if loc else np.zeros(3),
-        "height": height, "radius": rng.uniform(0.018, 0.026), "width": rng.uniform(0.2, 0.4),
-        "grasp_z": 0.5 * height + rng.uniform(-0.003, 0.003),
-        "hover": rng.uniform(0.07, 0.11), "retreat": rng.uniform(0.10, 0.15),
-        "neutral": rng.normal(0.0, 0.03, size=3), "rot_sign": float(rng.choice([-1.0, 1.0])),
-        "handle_z": rng.uniform(0.04, 0.06),
-    }  # fmt: skip
+    # The draws in this order (the order of the 0.1.0 scene dict's keys): a seed's scenes never change.
+    radius, width = rng.uniform(0.018, 0.026), rng.uniform(0.2, 0.4)
+    grasp_z = 0.5 * height + rng.uniform(-0.003, 0.003)
+    hover, retreat = rng.uniform(0.07, 0.11), rng.uniform(0.10, 0.15)
+    neutral, rot_sign = rng.normal(0.0, 0.03, size=3), float(rng.choice([-1.0, 1.0]))
+    handle_z = rng.uniform(0.04, 0.06)
     o = _sample_xy(rng)
+    cabinet_x = None
     if kind == "drawer":  # the handle moves along -x (open) or +x (close) by the pull distance
         o = np.array([rng.uniform(0.30, 0.40), rng.uniform(-0.10, 0.10)])
         front, pull = o.copy(), rng.uniform(0.08, 0.13)
         out = front - np.array([pull, 0.0])
         o, d = (front, out) if verb == "open" else (out, front)
-        sc["cabinet_x"] = front[0]
+        cabinet_x = front[0]
     elif kind in ("cloth", "zipper"):
         d = _sample_goal(rng, o, (0.08, 0.14))
     elif kind == "sheet":
@@ -319,14 +318,18 @@ def sample_scene(rng: np.random.Generator, verb: str) -> dict:
         d = o.copy()
     else:
         d = _sample_goal(rng, o, (0.08, 0.16))
-    sc["o"], sc["d"] = o, d
-    sc["distractors"] = _sample_distractors(rng, [o, d], exclude=obj)
-    sc["camera"] = rng.normal(0.0, [0.01, 0.01, 0.01])
-    sc["table"] = np.array([150.0, 112.0, 72.0]) + rng.normal(0.0, 8.0, size=3)
-    return sc
+    distractors = _sample_distractors(rng, [o, d], exclude=obj)
+    camera = rng.normal(0.0, [0.01, 0.01, 0.01])
+    table = np.array([150.0, 112.0, 72.0]) + rng.normal(0.0, 8.0, size=3)
+    return Scene(
+        verb=verb, kind=kind, obj=obj, loc=loc, obj_color=np.array(things[obj], dtype=float),
+        loc_color=np.array(places[loc], dtype=float) if loc else np.zeros(3), height=height, radius=radius,
+        width=width, grasp_z=grasp_z, hover=hover, retreat=retreat, neutral=neutral, rot_sign=rot_sign,
+        handle_z=handle_z, cabinet_x=cabinet_x, o=o, d=d, distractors=distractors, camera=camera, table=table,
+    )  # fmt: skip
 
 
-def _sample_distractors(rng: np.random.Generator, avoid: list[np.ndarray], exclude: str) -> list[dict]:
+def _sample_distractors(rng: np.random.Generator, avoid: list[np.ndarray], exclude: str) -> list[Distractor]:
     names = [n for n in _RIGID if n != exclude]
     out = []
     for _ in range(int(rng.integers(1, 4))):
@@ -335,29 +338,40 @@ def _sample_distractors(rng: np.random.Generator, avoid: list[np.ndarray], exclu
             if all(math.hypot(*(xy - a)) > 0.07 for a in avoid):
                 break
         name = names[rng.integers(len(names))]
-        out.append({"xy": xy, "color": np.array(_RIGID[name], float), "yaw": rng.uniform(0, np.pi)})
+        out.append(Distractor(xy=xy, color=np.array(_RIGID[name], float), yaw=rng.uniform(0, np.pi)))
         avoid = [*avoid, xy]
     return out
 
 
 def make_instruction(
-    rng: np.random.Generator, sc: dict, paraphrase_prob: float, distractor_prob: float
+    rng: np.random.Generator, sc: Scene, paraphrase_prob: float, distractor_prob: float
 ) -> str:
     """An instruction for the scene's verb: canonical or paraphrase template, optional distractor words."""
-    templates = INSTRUCTION_TEMPLATES[sc["verb"]]
+    sc = as_scene(sc)
+    templates = INSTRUCTION_TEMPLATES[sc.verb]
     template = templates[0]
     if len(templates) > 1 and rng.random() < paraphrase_prob:
         template = templates[1 + rng.integers(len(templates) - 1)]
-    v = sc["d"] - sc["o"]
-    axis = ("+x" if v[0] > 0 else "-x") if abs(v[0]) >= abs(v[1]) else ("+y" if v[1] > 0 else "-y")
-    text = template.format(
-        obj=sc["obj"], loc=sc["loc"], dir=DIRECTION_WORDS[axis], rot=ROTATION_WORDS[int(sc["rot_sign"])]
-    )
+    text = fill_template(template, sc)
     if rng.random() < distractor_prob:
         text = PREFIXES[rng.integers(len(PREFIXES))] + text
     if rng.random() < distractor_prob:
         text = text + SUFFIXES[rng.integers(len(SUFFIXES))]
     return text
+
+
+def fill_template(template: str, sc: Scene) -> str:
+    """``template`` with the scene's slot words (the generator's instructions and the env's own templates).
+
+    {obj} the manipulated thing, {loc} the goal or container, {dir} the main axis of the goal displacement,
+    {rot} the turning direction.
+    """
+    sc = as_scene(sc)
+    v = sc.d - sc.o
+    axis = ("+x" if v[0] > 0 else "-x") if abs(v[0]) >= abs(v[1]) else ("+y" if v[1] > 0 else "-y")
+    return template.format(
+        obj=sc.obj, loc=sc.loc, dir=DIRECTION_WORDS[axis], rot=ROTATION_WORDS[int(sc.rot_sign)]
+    )
 
 
 def instruction_corpus() -> list[str]:
@@ -395,7 +409,7 @@ def plan_episode(
     stays ``verb``'s): how a motion-only sibling's expert is judged in this verb's scene.
 
     Returns:
-        ``scene`` (dict), ``start`` (6,) float64, ``action`` (F, 7) float32 (pose deltas and the gripper
+        ``scene`` (:class:`Scene`), ``start`` (6,) float64, ``action`` (F, 7) float32 (pose deltas and the gripper
         command), ``gripper_noise`` (F + 1,) float64, ``task`` (str), ``verb`` (str).
     """
     script_verb = script_verb or verb
@@ -405,7 +419,7 @@ def plan_episode(
     cfg = cfg or SyntheticConfig()
     sc = sample_scene(rng, verb)
     if not cfg.distractors:
-        sc["distractors"] = []
+        sc = sc.without_distractors()
     start = np.concatenate(
         [rng.normal([0.27, 0.0, 0.16], [0.015, 0.02, 0.01]), rng.normal(0.0, 0.03, size=3)]
     )
@@ -446,7 +460,7 @@ def generate_episode(
 
     Returns:
         ``observation.state`` (F, 7) float32, ``action`` (F, 7) float32, ``object`` (F, 5) float32 (x, y, z,
-        roll, yaw of the manipulated thing), ``task`` (str), ``verb`` (str), ``scene`` (dict, what the
+        roll, yaw of the manipulated thing), ``task`` (str), ``verb`` (str), ``scene`` (:class:`Scene`, what the
         renderer draws), ``start`` (6,) and ``gripper_noise`` (F + 1,) (what the world was started with),
         and, with ``render``, ``observation.images.image_0`` (F, H, W, 3) uint8.
     """

@@ -28,6 +28,7 @@ from lerobot_salt.data.schema import FPS as FPS
 from lerobot_salt.data.schema import IMAGE_KEY as IMAGE_KEY
 from lerobot_salt.data.schema import STATE_KEY as STATE_KEY
 from lerobot_salt.data.schema import STATE_NAMES as STATE_NAMES
+from lerobot_salt.data.synthetic_scene import Scene
 
 # Verbs whose start and end states share one distribution: within a group only the motion tells them apart.
 MOTION_ONLY_GROUPS: dict[str, tuple[str, ...]] = {
@@ -124,184 +125,184 @@ def unit_vector(v: np.ndarray) -> np.ndarray:
 # the gripper open and the wrist back to a neutral orientation.
 
 
-def _approach_and_grasp(s: Script, sc: dict, z_grasp: float, hover_steps=6, descend_steps=3, grasp_steps=2):
-    s.move(_at(sc["o"], sc["hover"]), steps=hover_steps)
-    s.move(_at(sc["o"], z_grasp), steps=descend_steps)
+def _approach_and_grasp(s: Script, sc: Scene, z_grasp: float, hover_steps=6, descend_steps=3, grasp_steps=2):
+    s.move(_at(sc.o, sc.hover), steps=hover_steps)
+    s.move(_at(sc.o, z_grasp), steps=descend_steps)
     s.grasp(grasp_steps)
 
 
-def _retreat(s: Script, xy: np.ndarray, sc: dict, steps=4) -> None:
-    s.move(_at(xy, sc["retreat"]), sc["neutral"], steps=steps)
+def _retreat(s: Script, xy: np.ndarray, sc: Scene, steps=4) -> None:
+    s.move(_at(xy, sc.retreat), sc.neutral, steps=steps)
 
 
 def _script_move(s, sc, rng):
-    _approach_and_grasp(s, sc, sc["grasp_z"])
+    _approach_and_grasp(s, sc, sc.grasp_z)
     lift = rng.uniform(0.05, 0.08)
-    s.move(_at(sc["o"], lift), steps=3)
-    s.move(_at(sc["d"], lift), steps=7)
-    s.move(_at(sc["d"], sc["grasp_z"] + 0.005), steps=3)
+    s.move(_at(sc.o, lift), steps=3)
+    s.move(_at(sc.d, lift), steps=7)
+    s.move(_at(sc.d, sc.grasp_z + 0.005), steps=3)
     s.release(2)
-    _retreat(s, sc["d"], sc, steps=3)
+    _retreat(s, sc.d, sc, steps=3)
 
 
 def _script_put(s, sc, rng):
-    s.move(_at(sc["o"], sc["grasp_z"] + 0.01), steps=5, profile="ease_out", arc=0.04)  # swoop straight down
-    s.move(_at(sc["o"], sc["grasp_z"]), steps=1)
+    s.move(_at(sc.o, sc.grasp_z + 0.01), steps=5, profile="ease_out", arc=0.04)  # swoop straight down
+    s.move(_at(sc.o, sc.grasp_z), steps=1)
     s.grasp(1)
     high = rng.uniform(0.11, 0.15)
-    s.move(_at(sc["o"], high), steps=3, profile="ease_out")
-    s.move(_at(sc["d"], 0.8 * high), steps=5, arc=0.03)
-    s.move(_at(sc["d"], rng.uniform(0.05, 0.07)), steps=2)
+    s.move(_at(sc.o, high), steps=3, profile="ease_out")
+    s.move(_at(sc.d, 0.8 * high), steps=5, arc=0.03)
+    s.move(_at(sc.d, rng.uniform(0.05, 0.07)), steps=2)
     s.release(1)  # the object drops from a height
-    _retreat(s, sc["d"], sc, steps=3)
+    _retreat(s, sc.d, sc, steps=3)
 
 
 def _script_place(s, sc, rng):
-    _approach_and_grasp(s, sc, sc["grasp_z"], hover_steps=8, descend_steps=5, grasp_steps=3)
+    _approach_and_grasp(s, sc, sc.grasp_z, hover_steps=8, descend_steps=5, grasp_steps=3)
     low = rng.uniform(0.03, 0.045)
-    s.move(_at(sc["o"], low), steps=3)
-    s.move(_at(sc["d"], low), steps=10, profile="linear")
-    s.move(_at(sc["d"], sc["grasp_z"]), steps=4, profile="ease_out")  # set it down fully
+    s.move(_at(sc.o, low), steps=3)
+    s.move(_at(sc.d, low), steps=10, profile="linear")
+    s.move(_at(sc.d, sc.grasp_z), steps=4, profile="ease_out")  # set it down fully
     s.release(3)
     s.idle(2)
-    _retreat(s, sc["d"], sc, steps=4)
+    _retreat(s, sc.d, sc, steps=4)
 
 
 def _script_push(s, sc, rng):
-    u, r = unit_vector(sc["d"] - sc["o"]), sc["radius"]
-    behind, z = sc["o"] - u * (r + 0.03), rng.uniform(0.012, 0.025)
-    s.move(_at(behind, sc["hover"]), steps=6)
+    u, r = unit_vector(sc.d - sc.o), sc.radius
+    behind, z = sc.o - u * (r + 0.03), rng.uniform(0.012, 0.025)
+    s.move(_at(behind, sc.hover), steps=6)
     s.move(_at(behind, z), steps=3)
-    s.move(_at(sc["o"] - u * r, z), steps=2, profile="linear")
-    s.move(_at(sc["d"] - u * r, z), steps=12, profile="linear")  # slow, constant speed
-    _retreat(s, sc["d"], sc)
+    s.move(_at(sc.o - u * r, z), steps=2, profile="linear")
+    s.move(_at(sc.d - u * r, z), steps=12, profile="linear")  # slow, constant speed
+    _retreat(s, sc.d, sc)
 
 
 def _script_slide(s, sc, rng):
-    top = sc["height"] + rng.uniform(0.003, 0.008)  # fingers pressed on the object's top
-    s.move(_at(sc["o"], sc["hover"]), steps=6)
-    s.move(_at(sc["o"], top), steps=3)
+    top = sc.height + rng.uniform(0.003, 0.008)  # fingers pressed on the object's top
+    s.move(_at(sc.o, sc.hover), steps=6)
+    s.move(_at(sc.o, top), steps=3)
     s.idle(1)
-    s.move(_at(sc["d"], top), steps=5, profile="minjerk")  # short, fast, bell-shaped stroke
-    _retreat(s, sc["d"], sc)
+    s.move(_at(sc.d, top), steps=5, profile="minjerk")  # short, fast, bell-shaped stroke
+    _retreat(s, sc.d, sc)
 
 
 def _script_sweep(s, sc, rng):
-    u = unit_vector(sc["d"] - sc["o"])
+    u = unit_vector(sc.d - sc.o)
     z = rng.uniform(0.012, 0.03)
-    s.move(_at(sc["o"] - u * 0.04, sc["hover"]), steps=6)
-    s.move(_at(sc["o"] - u * 0.04, z), steps=3)
+    s.move(_at(sc.o - u * 0.04, sc.hover), steps=6)
+    s.move(_at(sc.o - u * 0.04, z), steps=3)
     osc = (rng.uniform(0.02, 0.035), float(rng.integers(2, 5)))  # >= 3.4 frames per cycle: no aliasing
-    s.move(_at(sc["d"] - u * 0.02, z), steps=16, profile="linear", osc=osc)
-    _retreat(s, sc["d"], sc)
+    s.move(_at(sc.d - u * 0.02, z), steps=16, profile="linear", osc=osc)
+    _retreat(s, sc.d, sc)
 
 
 def _script_flip(s, sc, rng):
-    _approach_and_grasp(s, sc, sc["grasp_z"])
-    s.move(_at(sc["o"], rng.uniform(0.05, 0.08)), steps=3)
+    _approach_and_grasp(s, sc, sc.grasp_z)
+    s.move(_at(sc.o, rng.uniform(0.05, 0.08)), steps=3)
     roll = rng.choice([-1.0, 1.0]) * rng.uniform(2.2, 3.0)
     s.move(rpy=s.pose[3:] + np.array([roll, 0.0, 0.0]), steps=6)
-    s.move(_at(sc["o"], sc["grasp_z"] + 0.01), steps=3)
+    s.move(_at(sc.o, sc.grasp_z + 0.01), steps=3)
     s.release(2)
-    _retreat(s, sc["o"], sc, steps=5)
+    _retreat(s, sc.o, sc, steps=5)
 
 
 def _script_turn(s, sc, rng):
-    _approach_and_grasp(s, sc, sc["grasp_z"])
-    yaw = sc["rot_sign"] * rng.uniform(0.8, 1.6)
-    s.move(_at(sc["o"], sc["grasp_z"] + 0.005), s.pose[3:] + np.array([0.0, 0.0, yaw]), steps=7)
+    _approach_and_grasp(s, sc, sc.grasp_z)
+    yaw = sc.rot_sign * rng.uniform(0.8, 1.6)
+    s.move(_at(sc.o, sc.grasp_z + 0.005), s.pose[3:] + np.array([0.0, 0.0, yaw]), steps=7)
     s.release(2)
-    _retreat(s, sc["o"], sc, steps=5)
+    _retreat(s, sc.o, sc, steps=5)
 
 
 def _script_fold(s, sc, rng):
     _approach_and_grasp(s, sc, 0.008)
-    s.move(_at(sc["d"], 0.02), steps=8, arc=rng.uniform(0.06, 0.09))  # lift the corner over
+    s.move(_at(sc.d, 0.02), steps=8, arc=rng.uniform(0.06, 0.09))  # lift the corner over
     s.release(2)
-    _retreat(s, sc["d"], sc)
+    _retreat(s, sc.d, sc)
 
 
 def _script_unfold(s, sc, rng):
     _approach_and_grasp(s, sc, 0.008)
-    s.move(_at(sc["d"], 0.015), steps=10, profile="linear", arc=rng.uniform(0.005, 0.015))  # drag it flat
+    s.move(_at(sc.d, 0.015), steps=10, profile="linear", arc=rng.uniform(0.005, 0.015))  # drag it flat
     s.release(2)
-    _retreat(s, sc["d"], sc)
+    _retreat(s, sc.d, sc)
 
 
 def _script_cover(s, sc, rng):
     _approach_and_grasp(s, sc, 0.008)
     high = rng.uniform(0.08, 0.11)
-    s.move(_at(sc["o"], high), steps=3)
-    s.move(_at(sc["d"], high), steps=8)
-    s.move(_at(sc["d"], 0.03), steps=3)
+    s.move(_at(sc.o, high), steps=3)
+    s.move(_at(sc.d, high), steps=8)
+    s.move(_at(sc.d, 0.03), steps=3)
     s.release(2)
-    _retreat(s, sc["d"], sc)
+    _retreat(s, sc.d, sc)
 
 
 def _script_pick_up(s, sc, rng):
-    _approach_and_grasp(s, sc, sc["grasp_z"])
-    s.move(_at(sc["o"], rng.uniform(0.10, 0.16)), steps=5, profile="ease_in")
+    _approach_and_grasp(s, sc, sc.grasp_z)
+    s.move(_at(sc.o, rng.uniform(0.10, 0.16)), steps=5, profile="ease_in")
     s.idle(int(rng.integers(2, 5)))
 
 
 def _script_take(s, sc, rng):
-    s.move(_at(sc["o"], rng.uniform(0.12, 0.15)), steps=6)
-    s.move(_at(sc["o"], sc["grasp_z"]), steps=4)
+    s.move(_at(sc.o, rng.uniform(0.12, 0.15)), steps=6)
+    s.move(_at(sc.o, sc.grasp_z), steps=4)
     s.grasp(2)
-    s.move(_at(sc["o"], rng.uniform(0.08, 0.11)), steps=3)
-    home = np.array([rng.uniform(0.24, 0.28), 0.3 * sc["o"][1], rng.uniform(0.10, 0.14)])
+    s.move(_at(sc.o, rng.uniform(0.08, 0.11)), steps=3)
+    home = np.array([rng.uniform(0.24, 0.28), 0.3 * sc.o[1], rng.uniform(0.10, 0.14)])
     s.move(home, steps=6)  # bring it back toward the robot and hold it
     s.idle(2)
 
 
 def _script_remove(s, sc, rng):
-    s.move(_at(sc["o"], rng.uniform(0.12, 0.15)), steps=6)
-    s.move(_at(sc["o"], sc["grasp_z"]), steps=5)
+    s.move(_at(sc.o, rng.uniform(0.12, 0.15)), steps=6)
+    s.move(_at(sc.o, sc.grasp_z), steps=5)
     s.grasp(2)
     high = rng.uniform(0.13, 0.17)
-    s.move(_at(sc["o"], high), steps=5, profile="linear")  # straight up, out of the container
-    s.move(_at(sc["d"], high), steps=5)
-    s.move(_at(sc["d"], sc["grasp_z"] + 0.01), steps=4)
+    s.move(_at(sc.o, high), steps=5, profile="linear")  # straight up, out of the container
+    s.move(_at(sc.d, high), steps=5)
+    s.move(_at(sc.d, sc.grasp_z + 0.01), steps=4)
     s.release(2)
-    _retreat(s, sc["d"], sc, steps=3)
+    _retreat(s, sc.d, sc, steps=3)
 
 
 def _script_reach(s, sc, rng):
     z = rng.uniform(0.03, 0.06)
-    mid = 0.5 * (s.pose[:2] + sc["o"])
-    s.move(_at(mid, sc["hover"] + 0.03), steps=5)
-    s.move(_at(sc["o"], z), steps=7, profile="ease_out")  # long deceleration, no grasp
+    mid = 0.5 * (s.pose[:2] + sc.o)
+    s.move(_at(mid, sc.hover + 0.03), steps=5)
+    s.move(_at(sc.o, z), steps=7, profile="ease_out")  # long deceleration, no grasp
     s.idle(int(rng.integers(2, 5)))
 
 
 def _script_open(s, sc, rng):
-    h = sc["handle_z"]
-    s.move(_at(sc["o"] - np.array([0.05, 0.0]), h + 0.03), steps=6)
-    s.move(_at(sc["o"], h), steps=3, profile="ease_out")
+    h = sc.handle_z
+    s.move(_at(sc.o - np.array([0.05, 0.0]), h + 0.03), steps=6)
+    s.move(_at(sc.o, h), steps=3, profile="ease_out")
     s.grasp(2)  # the fingers stall on the handle (world.DRAWER_HANDLE_WIDTH)
-    s.move(_at(sc["d"], h), steps=9, profile="linear")  # pull toward the robot
+    s.move(_at(sc.d, h), steps=9, profile="linear")  # pull toward the robot
     s.release(2)
-    _retreat(s, sc["d"] - np.array([0.04, 0.0]), sc)
+    _retreat(s, sc.d - np.array([0.04, 0.0]), sc)
 
 
 def _script_close(s, sc, rng):
-    h = sc["handle_z"]
-    s.move(_at(sc["o"] - np.array([0.05, 0.0]), h + 0.03), steps=6)
-    s.move(_at(sc["o"] - np.array([0.01, 0.0]), h), steps=3, profile="ease_out")
+    h = sc.handle_z
+    s.move(_at(sc.o - np.array([0.05, 0.0]), h + 0.03), steps=6)
+    s.move(_at(sc.o - np.array([0.01, 0.0]), h), steps=3, profile="ease_out")
     s.fist(1)
-    s.move(_at(sc["d"] - np.array([0.01, 0.0]), h), steps=6, profile="ease_in")  # shove it shut
+    s.move(_at(sc.d - np.array([0.01, 0.0]), h), steps=6, profile="ease_in")  # shove it shut
     s.release(1)
-    _retreat(s, sc["d"] - np.array([0.06, 0.0]), sc)
+    _retreat(s, sc.d - np.array([0.06, 0.0]), sc)
 
 
 def _script_unzip(s, sc, rng):
-    _approach_and_grasp(s, sc, sc["height"])
-    s.move(_at(sc["d"], sc["height"] + 0.005), steps=12, profile="stick_slip")
+    _approach_and_grasp(s, sc, sc.height)
+    s.move(_at(sc.d, sc.height + 0.005), steps=12, profile="stick_slip")
     s.release(2)
-    _retreat(s, sc["d"], sc)
+    _retreat(s, sc.d, sc)
 
 
-VERB_SCRIPTS: dict[str, Callable[[Script, dict, np.random.Generator], None]] = {
+VERB_SCRIPTS: dict[str, Callable[[Script, Scene, np.random.Generator], None]] = {
     "put": _script_put, "move": _script_move, "pick up": _script_pick_up, "place": _script_place,
     "push": _script_push, "slide": _script_slide, "flip": _script_flip, "turn": _script_turn,
     "open": _script_open, "close": _script_close, "sweep": _script_sweep, "fold": _script_fold,

@@ -14,6 +14,7 @@ import numpy as np
 from PIL import Image, ImageDraw
 
 from lerobot_salt.data.synthetic_motion import STATE_KEY, unit_vector
+from lerobot_salt.data.synthetic_scene import Scene, as_scene
 
 
 class _Camera:
@@ -66,47 +67,45 @@ def _rgb(c: np.ndarray) -> tuple[int, int, int]:
     return tuple(int(v) for v in np.clip(c, 0, 255))
 
 
-def _background(sc: dict, cam: _Camera, size: int) -> Image.Image:
+def _background(sc: Scene, cam: _Camera, size: int) -> Image.Image:
     """Wall, table, goal marker, container, cabinet, bag and distractors: whatever does not move."""
     im = Image.new("RGB", (size, size), (88, 92, 100))
     draw = ImageDraw.Draw(im)
-    draw.polygon(cam.project(_rect(np.array([0.35, 0.0]), (0.27, 0.34), 0.0, 0.0)), fill=_rgb(sc["table"]))
-    for dis in sc["distractors"]:
-        draw.polygon(cam.project(_rect(dis["xy"], (0.018, 0.014), dis["yaw"], 0.03)), fill=_rgb(dis["color"]))
-    kind, o, d = sc["kind"], sc["o"], sc["d"]
-    if kind in ("rigid", "pile") and sc["loc"]:
+    draw.polygon(cam.project(_rect(np.array([0.35, 0.0]), (0.27, 0.34), 0.0, 0.0)), fill=_rgb(sc.table))
+    for dis in sc.distractors:
+        draw.polygon(cam.project(_rect(dis.xy, (0.018, 0.014), dis.yaw, 0.03)), fill=_rgb(dis.color))
+    kind, o, d = sc.kind, sc.o, sc.d
+    if kind in ("rigid", "pile") and sc.loc:
         shape = (
             _disc(d, 0.045, 0.001)
-            if sc["loc"] in ("plate", "pan", "corner")
+            if sc.loc in ("plate", "pan", "corner")
             else _rect(d, (0.04, 0.04), 0.3, 0.001)
         )
-        draw.polygon(cam.project(shape), fill=_rgb(sc["loc_color"]))
+        draw.polygon(cam.project(shape), fill=_rgb(sc.loc_color))
     elif kind == "container":
-        draw.polygon(cam.project(_disc(o, 0.05, 0.002)), fill=_rgb(sc["loc_color"]))
-        draw.polygon(cam.project(_disc(o, 0.038, 0.002)), fill=_rgb(0.7 * sc["loc_color"]))
+        draw.polygon(cam.project(_disc(o, 0.05, 0.002)), fill=_rgb(sc.loc_color))
+        draw.polygon(cam.project(_disc(o, 0.038, 0.002)), fill=_rgb(0.7 * sc.loc_color))
     elif kind == "sheet":
-        draw.polygon(cam.project(_rect(d, (0.018, 0.014), 0.0, 0.03)), fill=_rgb(sc["loc_color"]))
+        draw.polygon(cam.project(_rect(d, (0.018, 0.014), 0.0, 0.03)), fill=_rgb(sc.loc_color))
     elif kind == "drawer":
-        body = _rect(np.array([sc["cabinet_x"] + 0.07, o[1]]), (0.07, 0.08), 0.0, 0.06)
-        draw.polygon(cam.project(body), fill=_rgb(0.6 * sc["obj_color"]))
+        body = _rect(np.array([sc.cabinet_x + 0.07, o[1]]), (0.07, 0.08), 0.0, 0.06)
+        draw.polygon(cam.project(body), fill=_rgb(0.6 * sc.obj_color))
     elif kind == "zipper":
         mid, u = 0.5 * (o + d), unit_vector(d - o)
         half = (0.5 * np.linalg.norm(d - o) + 0.03, 0.05)
-        draw.polygon(cam.project(_rect(mid, half, math.atan2(u[1], u[0]), 0.02)), fill=_rgb(sc["obj_color"]))
+        draw.polygon(cam.project(_rect(mid, half, math.atan2(u[1], u[0]), 0.02)), fill=_rgb(sc.obj_color))
         draw.line(cam.project(np.array([[*o, 0.021], [*d, 0.021]])), fill=(20, 20, 20), width=1)
     return im
 
 
-def _draw_object(draw: ImageDraw.ImageDraw, sc: dict, obj: np.ndarray, cam: _Camera) -> None:
+def _draw_object(draw: ImageDraw.ImageDraw, sc: Scene, obj: np.ndarray, cam: _Camera) -> None:
     """The manipulated thing at pose ``obj`` (x, y, z, roll, yaw)."""
-    kind, color, xy, z = sc["kind"], sc["obj_color"], obj[:2], float(obj[2])
+    kind, color, xy, z = sc.kind, sc.obj_color, obj[:2], float(obj[2])
     if kind in ("rigid", "container"):
-        if z > 0.5 * sc["height"] + 0.005:  # shadow while lifted
-            draw.polygon(cam.project(_disc(xy, sc["radius"], 0.001, 8)), fill=_rgb(0.55 * sc["table"]))
+        if z > 0.5 * sc.height + 0.005:  # shadow while lifted
+            draw.polygon(cam.project(_disc(xy, sc.radius, 0.001, 8)), fill=_rgb(0.55 * sc.table))
         flipped = math.cos(obj[3]) < 0
-        top = _rect(
-            xy, (sc["radius"], 0.7 * sc["radius"]), float(obj[4]), z + 0.5 * sc["height"], float(obj[3])
-        )
+        top = _rect(xy, (sc.radius, 0.7 * sc.radius), float(obj[4]), z + 0.5 * sc.height, float(obj[3]))
         draw.polygon(cam.project(top), fill=_rgb(0.55 * color if flipped else color))
     elif kind == "pile":
         for k in range(7):
@@ -115,29 +114,29 @@ def _draw_object(draw: ImageDraw.ImageDraw, sc: dict, obj: np.ndarray, cam: _Cam
             r = max(1.0, cam.focal * 0.006 / 0.6)
             draw.ellipse([p[0] - r, p[1] - r, p[0] + r, p[1] + r], fill=_rgb(color))
     elif kind == "cloth":  # a square with diagonal o-d: a flat half plus the flap the grasped corner moves
-        o, d = sc["o"], sc["d"]
+        o, d = sc.o, sc.d
         mid, half = 0.5 * (o + d), 0.5 * (d - o)
         side1, side2 = mid + np.array([-half[1], half[0]]), mid - np.array([-half[1], half[0]])
-        flat = d if sc["verb"] == "fold" else o  # unfold starts folded: the flap lies on the flat half
+        flat = d if sc.verb == "fold" else o  # unfold starts folded: the flap lies on the flat half
         draw.polygon(
             cam.project(np.array([[*side1, 0.002], [*flat, 0.002], [*side2, 0.002]])), fill=_rgb(color)
         )
         flap = np.array([[*side1, 0.003], [*xy, z], [*side2, 0.003]])
         draw.polygon(cam.project(flap), fill=_rgb(0.8 * color + 0.2 * 255))
     elif kind == "sheet":
-        u = unit_vector(sc["d"] - sc["o"])
+        u = unit_vector(sc.d - sc.o)
         draw.polygon(
             cam.project(_rect(xy + 0.04 * u, (0.045, 0.045), math.atan2(u[1], u[0]), z)), fill=_rgb(color)
         )
     elif kind == "drawer":
-        x0, y = sc["cabinet_x"] + 0.1, float(obj[1])  # the drawer box from inside the cabinet to the handle
+        x0, y = sc.cabinet_x + 0.1, float(obj[1])  # the drawer box from inside the cabinet to the handle
         top = _rect(np.array([0.5 * (x0 + obj[0]), y]), (0.5 * (x0 - obj[0]), 0.075), 0.0, 0.055)
         draw.polygon(cam.project(top), fill=_rgb(color))
         draw.line(
             cam.project(np.array([[obj[0], y - 0.03, z], [obj[0], y + 0.03, z]])), fill=(30, 30, 30), width=2
         )
     elif kind == "zipper":
-        draw.line(cam.project(np.array([[*sc["o"], 0.022], [*xy, 0.022]])), fill=(230, 230, 230), width=2)
+        draw.line(cam.project(np.array([[*sc.o, 0.022], [*xy, 0.022]])), fill=(230, 230, 230), width=2)
         draw.polygon(cam.project(_rect(xy, (0.008, 0.008), 0.0, z)), fill=(210, 180, 40))
 
 
@@ -156,9 +155,10 @@ def _draw_gripper(draw: ImageDraw.ImageDraw, state: np.ndarray, cam: _Camera, si
 class Renderer:
     """Draws one scene's frames: the static background once, then the moving parts per frame."""
 
-    def __init__(self, sc: dict, image_size: int):
+    def __init__(self, sc: Scene, image_size: int):
+        sc = as_scene(sc)
         self.sc, self.size = sc, image_size
-        self.cam = _Camera(image_size, sc["camera"])
+        self.cam = _Camera(image_size, sc.camera)
         self.background = _background(sc, self.cam, image_size)
 
     def frame(self, state: np.ndarray, obj: np.ndarray) -> Image.Image:
@@ -167,7 +167,7 @@ class Renderer:
         im = self.background.copy()
         draw = ImageDraw.Draw(im)
         shadow = _disc(state[:2], 0.012 + 0.08 * float(state[2]), 0.001, 8)
-        draw.polygon(cam.project(shadow), fill=_rgb(0.7 * sc["table"]))
+        draw.polygon(cam.project(shadow), fill=_rgb(0.7 * sc.table))
         _draw_object(draw, sc, obj, cam)
         _draw_gripper(draw, state, cam, self.size)
         return im

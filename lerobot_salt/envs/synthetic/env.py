@@ -41,15 +41,14 @@ from lerobot.envs.configs import EnvConfig
 from lerobot.utils.constants import ACTION, OBS_IMAGES, OBS_STATE
 
 from lerobot_salt.data.synthetic import (
-    DIRECTION_WORDS,
     EVAL_SEED,
     FPS,
     GENERATOR_VERSION,
     INSTRUCTION_TEMPLATES,
-    ROTATION_WORDS,
     VERB_CLASSES,
     SyntheticConfig,
     episode_rng,
+    fill_template,
     plan_episode,
 )
 from lerobot_salt.data.synthetic_render import Renderer
@@ -131,15 +130,6 @@ def load_instructions(path: str | os.PathLike, verbs: list[str]) -> dict[str, li
             f"--env.instructions={path} has no templates for {missing}: give every --env.verbs verb some"
         )
     return out
-
-
-def fill_template(template: str, sc: dict) -> str:
-    """A template with the scene's slot words (as the generator fills its own)."""
-    v = np.asarray(sc["d"]) - np.asarray(sc["o"])
-    axis = ("+x" if v[0] > 0 else "-x") if abs(v[0]) >= abs(v[1]) else ("+y" if v[1] > 0 else "-y")
-    return template.format(
-        obj=sc["obj"], loc=sc["loc"], dir=DIRECTION_WORDS[axis], rot=ROTATION_WORDS[int(sc["rot_sign"])]
-    )
 
 
 def validate_action(action: Any, where: str) -> np.ndarray:

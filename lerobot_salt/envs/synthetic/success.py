@@ -22,6 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from lerobot_salt.data.synthetic_scene import Scene, as_scene
 from lerobot_salt.envs.synthetic.world import Trajectory, rest_height
 
 # Steps where the thing moves faster than this (m/step) count as its transport.
@@ -150,11 +151,12 @@ def _bell(speed: np.ndarray) -> float:
     return float(inner.mean() / max(outer.mean(), 1e-9)) if len(outer) else 1.0
 
 
-def trajectory_features(traj: Trajectory, sc: dict) -> dict[str, float]:
+def trajectory_features(traj: Trajectory, sc: Scene) -> dict[str, float]:
     """What an executed episode did (the features ``CHECKS`` reads), all floats (booleans as 0/1)."""
+    sc = as_scene(sc)
     a = traj.arrays()
     ee, obj, held = a["ee"], a["obj"], a["held"]
-    o, d = np.asarray(sc["o"], float), np.asarray(sc["d"], float)
+    o, d = np.asarray(sc.o, float), np.asarray(sc.d, float)
     rest = rest_height(sc)
     speed = np.linalg.norm(np.diff(obj[:, :2], axis=0), axis=1)  # (T,) the thing's horizontal speed
     moving = speed > MOVING_SPEED
@@ -187,19 +189,19 @@ def trajectory_features(traj: Trajectory, sc: dict) -> dict[str, float]:
         "plough_steps": float(contact.count("plough")),
         "cos_roll": float(math.cos(obj[-1, 3])),
         "abs_yaw": float(abs(obj[-1, 4])),
-        "signed_yaw": float(obj[-1, 4] * sc.get("rot_sign", 1.0)),
+        "signed_yaw": float(obj[-1, 4] * sc.rot_sign),
         "ee_object_dist": float(np.linalg.norm(ee[-1, :2] - obj[-1, :2])),
         "ee_height": float(ee[-1, 2]),
     }
-    if sc["kind"] == "drawer":
-        feats["drawer_open"] = float(sc["cabinet_x"] - obj[-1, 0])
-    if sc["kind"] == "zipper":
+    if sc.kind == "drawer":
+        feats["drawer_open"] = float(sc.cabinet_x - obj[-1, 0])
+    if sc.kind == "zipper":
         length = float(np.linalg.norm(d - o))
         feats["zip_progress"] = float((obj[-1, :2] - o) @ (d - o)) / max(length * length, 1e-12)
     return feats
 
 
-def judge(verb: str, traj: Trajectory, sc: dict) -> dict:
+def judge(verb: str, traj: Trajectory, sc: Scene) -> dict:
     """Success of ``verb`` for an executed episode.
 
     Returns:

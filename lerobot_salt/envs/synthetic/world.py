@@ -46,6 +46,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from lerobot_salt.data.synthetic_scene import Scene, as_scene
+
 # fmt: off
 # Workspace box of the EE position (m): x forward, y left, z up; z >= 3 mm keeps the fingers above the table.
 WORKSPACE = (np.array([0.0, -0.40, 0.003]), np.array([0.65, 0.40, 0.45]))
@@ -73,31 +75,35 @@ def world_state(ee: np.ndarray, g: float, noise: float) -> np.ndarray:
     return np.concatenate([ee, [min(max(g + noise, 0.0), 1.0)]])
 
 
-def rest_height(sc: dict) -> float:
+def rest_height(sc: Scene) -> float:
     """Height (m) of the manipulated thing's reference point when it lies on the table (or in its cabinet)."""
-    kind = sc["kind"]
+    sc = as_scene(sc)
+    kind = sc.kind
     if kind == "zipper":
-        return float(sc["height"])
+        return float(sc.height)
     if kind == "drawer":
-        return float(sc["handle_z"])
+        return float(sc.handle_z)
     if kind in ("pile", "cloth", "sheet"):
         return 0.002
-    return 0.5 * float(sc["height"])
+    return 0.5 * float(sc.height)
 
 
-def object_top(sc: dict) -> float:
+def object_top(sc: Scene) -> float:
     """Height of the top of a pushable thing (rigid object or pile)."""
-    return PILE_TOP if sc["kind"] == "pile" else float(sc["height"])
+    sc = as_scene(sc)
+    return PILE_TOP if sc.kind == "pile" else float(sc.height)
 
 
-def object_radius(sc: dict) -> float:
+def object_radius(sc: Scene) -> float:
     """Horizontal radius of a pushable thing (rigid object or pile)."""
-    return PILE_RADIUS if sc["kind"] == "pile" else float(sc["radius"])
+    sc = as_scene(sc)
+    return PILE_RADIUS if sc.kind == "pile" else float(sc.radius)
 
 
-def grasp_width(sc: dict) -> float:
+def grasp_width(sc: Scene) -> float:
     """The opening at which the fingers stall on the thing."""
-    return DRAWER_HANDLE_WIDTH if sc["kind"] == "drawer" else float(sc["width"])
+    sc = as_scene(sc)
+    return DRAWER_HANDLE_WIDTH if sc.kind == "drawer" else float(sc.width)
 
 
 @dataclass
@@ -125,20 +131,20 @@ class World:
     """One episode's world: the scene of :func:`lerobot_salt.data.synthetic.sample_scene`, the EE start pose.
 
     Args:
-        sc: the scene (object, goal, sizes, kind).
+        sc: the scene (object, goal, sizes, kind; a legacy scene dict is accepted).
         start: (6,) EE start pose.
         gripper_noise: measurement noise of the opening, one value per frame (at least T + 1 for T steps);
             frames beyond it are observed without noise.
     """
 
-    def __init__(self, sc: dict, start: np.ndarray, gripper_noise: np.ndarray | None = None):
-        self.sc = sc
-        self.kind = sc["kind"]
+    def __init__(self, sc: Scene, start: np.ndarray, gripper_noise: np.ndarray | None = None):
+        self.sc = sc = as_scene(sc)
+        self.kind = sc.kind
         self.ee = np.asarray(start, dtype=np.float64).copy()
         self.ee[:3] = np.clip(self.ee[:3], *WORKSPACE)
         self.g = 1.0
         self.rest = rest_height(sc)
-        self.obj = np.array([sc["o"][0], sc["o"][1], self.rest, 0.0, 0.0])
+        self.obj = np.array([sc.o[0], sc.o[1], self.rest, 0.0, 0.0])
         self.held = False
         self.pressing = False  # fingertips resting on a rigid object's top
         self.offset = np.zeros(3)
@@ -198,7 +204,7 @@ class World:
         elif math.hypot(d[0], d[1]) > xy_tol:
             return False
         if z_band is None:  # rigid: fingertips between the table and the object's top
-            return float(ee[2]) <= float(self.sc["height"])
+            return float(ee[2]) <= float(self.sc.height)
         return z_band[0] <= d[2] <= z_band[1]
 
     def _release(self, event: str) -> None:
@@ -210,10 +216,10 @@ class World:
     def _follow(self, before: np.ndarray, after: np.ndarray) -> None:
         target = after[:3] + self.offset
         if self.kind == "drawer":
-            front = float(self.sc["cabinet_x"])
+            front = float(self.sc.cabinet_x)
             self.obj[0] = min(max(target[0], front - DRAWER_TRAVEL), front)
         elif self.kind == "zipper":
-            o, d = np.asarray(self.sc["o"], float), np.asarray(self.sc["d"], float)
+            o, d = np.asarray(self.sc.o, float), np.asarray(self.sc.d, float)
             length = float(np.linalg.norm(d - o))
             u = (d - o) / max(length, 1e-9)
             s = min(max(float((target[:2] - o) @ u), 0.0), length + 0.02)
@@ -279,7 +285,7 @@ class World:
             return ""
         contact_x = after[0] + PUSHER_RADIUS
         if before[0] + PUSHER_RADIUS <= h[0] + 1e-9 < contact_x + 1e-9 and contact_x > h[0]:
-            h[0] = min(contact_x, float(self.sc["cabinet_x"]))
+            h[0] = min(contact_x, float(self.sc.cabinet_x))
             return "push"
         return ""
 
@@ -291,7 +297,7 @@ class World:
 
 
 def run_actions(
-    sc: dict, start: np.ndarray, actions: np.ndarray, gripper_noise: np.ndarray | None = None
+    sc: Scene, start: np.ndarray, actions: np.ndarray, gripper_noise: np.ndarray | None = None
 ) -> World:
     """A :class:`World` after executing ``actions`` (T, 7) from ``start``."""
     world = World(sc, start, gripper_noise)
