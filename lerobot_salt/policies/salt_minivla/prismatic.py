@@ -400,7 +400,12 @@ def load_prismatic(source: str, lm_backbone: str) -> PrismaticVLM:
             "salt_minivla resizes each image to the towers' size (Prismatic's resize-naive)"
         )
     try:
-        checkpoint = torch.load(checkpoint_path, map_location="cpu", weights_only=True, mmap=True)
+        try:  # memory-mapped: the tensors are read as they are copied into the policy
+            checkpoint = torch.load(checkpoint_path, map_location="cpu", weights_only=True, mmap=True)
+        except RuntimeError as e:  # a file in torch's legacy (non-zip) format cannot be mapped
+            if "mmap" not in str(e):
+                raise
+            checkpoint = torch.load(checkpoint_path, map_location="cpu", weights_only=True)
     except Exception as e:  # unpickling errors span many lines: keep the first
         first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
         raise PrismaticCheckpointError(
