@@ -210,8 +210,15 @@ class BridgeConvertConfig:
     # Output.
     # The LeRobotDataset v3.0 folder to create; it must not exist (nothing is ever overwritten).
     output_dir: Path | None = None
-    # repo_id recorded in the dataset (any "user/name" for a local dataset).
+    # repo_id recorded in the dataset (any "user/name" for a local dataset; the Hub repo with push_to_hub).
     repo_id: str = "local/bridge"
+    # Upload the finished dataset to the Hub as repo_id (LeRobotDataset.push_to_hub: data, videos, a dataset
+    # card, the codebase-version tag); needs a token (`hf auth login` or HF_TOKEN) and HF_HUB_OFFLINE unset.
+    push_to_hub: bool = False
+    # Create the Hub repo private (None: the account's or organization's default).
+    private: bool | None = None
+    # Extra tags of the Hub dataset card (LeRobot adds "LeRobot").
+    tags: list[str] | None = None
 
     # Content (RLDS source).
     # "bridge_orig" (state deltas + binarized gripper, S - 2 frames per episode, as the community conversions)
@@ -221,8 +228,9 @@ class BridgeConvertConfig:
     cameras: list[str] | None = None
     # Keep episodes whose instruction is blank (common in BridgeV2); they are counted either way.
     keep_blank_instructions: bool = True
-    # Store views as AV1 videos (far smaller, lossy) instead of lossless PNG frames in the parquet files.
-    use_videos: bool = False
+    # Store views as AV1 videos, LeRobotDataset.create's default (far smaller, lossy: see docs/bridge.md), or
+    # (false) as lossless PNG frames in the parquet files (the pixels TFDS gives, bit for bit).
+    use_videos: bool = True
     # JPEG decoding: "tfds" (the pixels TFDS / TensorFlow give, as Octo, OpenVLA and miniVLA trained on) or
     # "pil" (Pillow's accurate IDCT, up to 17 levels away from TFDS's).
     jpeg_decoder: str = "tfds"
@@ -254,6 +262,10 @@ class BridgeConvertConfig:
                 )
         if self.num_workers < 0:
             raise ValueError(f"num_workers must be >= 0, got {self.num_workers}")
+        if self.push_to_hub and (self.repo_id.startswith("local/") or self.repo_id.count("/") != 1):
+            raise ValueError(
+                f"push_to_hub needs --repo_id=<user or org>/<name> (the Hub repo), got {self.repo_id!r}"
+            )
 
 
 @dataclass

@@ -24,22 +24,61 @@ lerobot-salt-convert-bridge --raw_dir=../shared/data/bridge_rlds_sample/1.0.0 --
 An interrupted RLDS conversion resumes when rerun with the same options: finished shards are kept in
 ``<output_dir>.parts/``, and are converted again when their source shard changed (size or mtime). The summary (episodes, frames, instructions, skipped records and why) is logged and
 saved as ``<output_dir>/meta/bridge_conversion.json``.
+
+Camera views are stored as AV1 videos by default (``LeRobotDataset.create``'s default; lossy, see
+docs/bridge.md); ``--use_videos=false`` stores lossless PNG frames. ``--push_to_hub=true
+--repo_id=<user>/<name>`` uploads the finished dataset with ``LeRobotDataset.push_to_hub`` (``--private``,
+``--tags``)::
+
+    lerobot-salt-convert-bridge --raw_dir=/data/bridge_dataset/1.0.0 --output_dir=/data/bridge_lerobot \
+        --repo_id=me/bridge_lerobot --push_to_hub=true
 """
+
+import logging
+import os
 
 import draccus
 from lerobot.utils.utils import init_logging
 
 from lerobot_salt.data.bridge import BridgeConvertConfig, convert_lerobot_v21, convert_rlds
 
+logger = logging.getLogger(__name__)
+
+
+def check_can_push(cfg: BridgeConvertConfig) -> None:
+    """Refuse ``--push_to_hub`` in offline mode before converting (the upload would fail after the work)."""
+    from huggingface_hub import constants
+
+    if cfg.push_to_hub and constants.HF_HUB_OFFLINE:
+        raise ValueError(
+            "--push_to_hub needs the Hub, but HF_HUB_OFFLINE is set: unset it, or convert without it"
+        )
+
+
+def push_dataset(cfg: BridgeConvertConfig) -> None:
+    """Upload the converted dataset with LeRobot's ``LeRobotDataset.push_to_hub`` (data, videos, card, tag)."""
+    from lerobot.datasets import LeRobotDataset
+
+    from lerobot_salt.data.video import video_backend
+
+    dataset = LeRobotDataset(cfg.repo_id, root=cfg.output_dir, video_backend=video_backend())
+    dataset.push_to_hub(private=cfg.private, tags=cfg.tags)
+    logger.info("pushed %s to https://huggingface.co/datasets/%s", cfg.output_dir, cfg.repo_id)
+
 
 @draccus.wrap()
 def main(cfg: BridgeConvertConfig) -> None:
-    """Run the conversion the config's ``source`` names."""
+    """Run the conversion the config's ``source`` names, then the upload when ``--push_to_hub``."""
     init_logging()
+    # SVT-AV1, LeRobot's video encoder, prints ~15 "Svt[info]" lines per video file unless told otherwise.
+    os.environ.setdefault("SVT_LOG", "1")
+    check_can_push(cfg)
     if cfg.source == "rlds":
         convert_rlds(cfg)
     else:
         convert_lerobot_v21(cfg)
+    if cfg.push_to_hub:
+        push_dataset(cfg)
 
 
 if __name__ == "__main__":

@@ -225,7 +225,9 @@ def test_binarize_gripper_follows_octo_scan():
 @pytest.fixture(scope="module")
 def raw_sample(tmp_path_factory):
     out = tmp_path_factory.mktemp("bridge") / "sample_raw"
-    summary = convert_rlds(BridgeConvertConfig(raw_dir=SAMPLE, output_dir=out, action_mode="raw"))
+    summary = convert_rlds(
+        BridgeConvertConfig(raw_dir=SAMPLE, output_dir=out, action_mode="raw", use_videos=False)
+    )
     return out, summary
 
 
@@ -318,7 +320,7 @@ def test_pil_decoder_is_an_option_and_is_recorded_for_resume(tmp_path):
     records = sample_records()[:2]
     raw = make_raw_dir(tmp_path / "raw", [records])
     cfg = BridgeConvertConfig(
-        raw_dir=raw, output_dir=tmp_path / "out", cameras=["image_0"], jpeg_decoder="pil"
+        raw_dir=raw, output_dir=tmp_path / "out", cameras=["image_0"], jpeg_decoder="pil", use_videos=False
     )
     cfg.keep_parts = True
     convert_rlds(cfg)
@@ -329,7 +331,11 @@ def test_pil_decoder_is_an_option_and_is_recorded_for_resume(tmp_path):
             np.testing.assert_array_equal(frames[(e, t, "image_0")], np.asarray(Image.open(BytesIO(jpeg))))
     shutil.rmtree(tmp_path / "out")
     with pytest.raises(ValueError, match="other options"):  # parts decoded by PIL are not mixed with TFDS's
-        convert_rlds(BridgeConvertConfig(raw_dir=raw, output_dir=tmp_path / "out", cameras=["image_0"]))
+        convert_rlds(
+            BridgeConvertConfig(
+                raw_dir=raw, output_dir=tmp_path / "out", cameras=["image_0"], use_videos=False
+            )
+        )
     with pytest.raises(ValueError, match="did you mean 'tfds'"):
         BridgeConvertConfig(jpeg_decoder="tfsd")
 
@@ -475,7 +481,9 @@ def test_undecodable_jpeg_names_shard_record_step_camera_or_is_skipped(tmp_path)
     records[2] = edited(records[2], **{"steps/observation/image_1": frames})
     raw = make_raw_dir(tmp_path / "raw", [records])
     shard = next(raw.glob("*.tfrecord-*")).name
-    cfg = BridgeConvertConfig(raw_dir=raw, output_dir=tmp_path / "out", cameras=["image_0", "image_1"])
+    cfg = BridgeConvertConfig(
+        raw_dir=raw, output_dir=tmp_path / "out", cameras=["image_0", "image_1"], use_videos=False
+    )
     with pytest.raises(
         ValueError,
         match=rf"{shard} record 1 .* step 4 camera image_0: undecodable JPEG .*--skip_corrupt_records",
@@ -599,7 +607,7 @@ def save_episode(self, *args, **kwargs):
         time.sleep(600)
 
 LeRobotDataset.save_episode = save_episode
-convert_rlds(BridgeConvertConfig(raw_dir=raw, output_dir=out, cameras=["image_0"]))
+convert_rlds(BridgeConvertConfig(raw_dir=raw, output_dir=out, cameras=["image_0"], use_videos=False))
 """
 
 
@@ -621,7 +629,9 @@ def test_kill_9_mid_shard_then_resume_is_bit_exact(tmp_path):
 
     records = sample_records()[:6]
     raw = make_raw_dir(tmp_path / "raw", [records[:2], records[2:4], records[4:]])
-    convert_rlds(BridgeConvertConfig(raw_dir=raw, output_dir=tmp_path / "ref", cameras=["image_0"]))
+    convert_rlds(
+        BridgeConvertConfig(raw_dir=raw, output_dir=tmp_path / "ref", cameras=["image_0"], use_videos=False)
+    )
 
     out, flag = tmp_path / "out", tmp_path / "saved"
     proc = subprocess.Popen([sys.executable, "-c", _KILLED_CONVERSION, str(raw), str(out), str(flag)])
@@ -639,7 +649,9 @@ def test_kill_9_mid_shard_then_resume_is_bit_exact(tmp_path):
     assert (parts / "train-00001").is_dir() and not (parts / "train-00001" / "shard_done.json").exists()
     assert not out.exists()
 
-    summary = convert_rlds(BridgeConvertConfig(raw_dir=raw, output_dir=out, cameras=["image_0"]))
+    summary = convert_rlds(
+        BridgeConvertConfig(raw_dir=raw, output_dir=out, cameras=["image_0"], use_videos=False)
+    )
     assert (summary.episodes, summary.frames) == (6, 48)
     ref, got = dataset_files(tmp_path / "ref"), dataset_files(out)
     assert sorted(got) == sorted(ref)
@@ -653,7 +665,9 @@ def test_kill_9_mid_shard_then_resume_is_bit_exact(tmp_path):
 def test_parallel_workers_write_the_same_dataset(tmp_path):
     records = sample_records()[:4]
     raw = make_raw_dir(tmp_path / "raw", [records[:2], records[2:]])
-    cfg = BridgeConvertConfig(raw_dir=raw, output_dir=tmp_path / "out", cameras=["image_0"], num_workers=2)
+    cfg = BridgeConvertConfig(
+        raw_dir=raw, output_dir=tmp_path / "out", cameras=["image_0"], num_workers=2, use_videos=False
+    )
     summary = convert_rlds(cfg)
     assert (summary.episodes, summary.frames) == (4, 32)
     frames = frames_of(load(tmp_path / "out"))
