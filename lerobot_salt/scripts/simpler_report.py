@@ -40,7 +40,7 @@ class SimplerReportConfig:
     eval_dir: Path
     # The lerobot-eval call's --env.task ("all", or comma-separated spoon, carrot, stack, eggplant).
     task: str = "all"
-    # Its --env.episodes_per_task: rollout k of a task played episode id k % episodes_per_task.
+    # Its --env.episodes_per_task: rollout k of a task played episode id (k mod episodes_per_task).
     episodes_per_task: int = 24
     # Its --env.max_steps (None: upstream 60; 120 for eggplant).
     max_steps: int | None = None
