@@ -607,6 +607,11 @@ def train_objective(
         logger.info("resumed from step %d", start)
     val_batch = collate_episodes(val, tokenizer.stats, tokenizer.config.chunk_size) if val else None
     rank, world = accelerator.process_index, accelerator.num_processes
+    if world > 1 and accelerator.is_main_process:
+        logger.info(
+            "%d processes (%s, %s): %d episodes per step over all of them, a contiguous slice each",
+            world, accelerator.distributed_type.value, accelerator.device.type, cfg.batch_size,
+        )  # fmt: skip
     model.train()
     bar = tqdm(
         range(start, cfg.steps), initial=start, total=cfg.steps, disable=not accelerator.is_main_process
