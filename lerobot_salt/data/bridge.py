@@ -56,7 +56,9 @@ import os
 import shutil
 import time
 from collections import Counter
+from collections.abc import Iterator
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from io import BytesIO
 from pathlib import Path
@@ -570,6 +572,65 @@ def _parts_dir(output_dir: Path) -> Path:
     return output_dir.with_name(output_dir.name + ".parts")
 
 
+# The marker file that makes ``<output_dir>.tmp`` a staging folder of ours (see conversion_staging).
+STAGING_MARKER = ".lerobot-salt-staging.json"
+
+
+def _staging_holder(output_dir: Path) -> Path:
+    return output_dir.with_name(output_dir.name + ".tmp")
+
+
+def _staging_is_ours(holder: Path, output_dir: Path) -> bool:
+    """``holder`` is a plain folder holding our marker, written for ``output_dir``'s name."""
+    marker = holder / STAGING_MARKER
+    if holder.is_symlink() or not holder.is_dir() or marker.is_symlink() or not marker.is_file():
+        return False
+    try:
+        return json.loads(marker.read_text()).get("staging_for") == output_dir.name
+    except (OSError, ValueError, AttributeError):
+        return False
+
+
+def check_staging(output_dir: Path) -> None:
+    """Refuse a ``<output_dir>.tmp`` that is not a staging folder of ours (run before any work starts).
+
+    Raises:
+        FileExistsError: naming the folder, which is left as it is.
+    """
+    holder = _staging_holder(output_dir)
+    if not (holder.exists() or holder.is_symlink()) or _staging_is_ours(holder, output_dir):
+        return
+    if holder.is_dir() and not holder.is_symlink() and not any(holder.iterdir()):
+        return  # empty: an interrupted run of ours that had not written its marker yet; nothing to lose
+    raise FileExistsError(
+        f"{holder} exists and is not a staging folder of a lerobot-salt conversion (no {STAGING_MARKER} for "
+        f"{output_dir.name}): refusing to delete it; move it away or choose another output_dir"
+    )
+
+
+@contextmanager
+def conversion_staging(output_dir: Path) -> Iterator[Path]:
+    """Yield the path (not yet created) to build ``output_dir``'s dataset at; on success it becomes ``output_dir``.
+
+    The build lives in ``<output_dir>.tmp/``, a folder of ours marked by ``STAGING_MARKER`` (LeRobot's v2.1
+    converter writes its ``<build>_old`` / ``<build>_v30`` siblings in there too). A ``<output_dir>.tmp`` left by
+    an interrupted run of ours (marker present) is removed first; one we did not write is refused
+    (:func:`check_staging`), never deleted. On success the folder is removed; on failure it is left for
+    inspection (the next run removes it).
+    """
+    holder = _staging_holder(output_dir)
+    check_staging(output_dir)
+    if holder.is_dir():
+        logger.info("removing %s, left by an interrupted conversion", holder)
+        shutil.rmtree(holder)
+    holder.mkdir(parents=True)
+    atomic_write_json(holder / STAGING_MARKER, {"staging_for": output_dir.name}, indent=1)
+    build = holder / output_dir.name
+    yield build
+    os.rename(build, output_dir)
+    shutil.rmtree(holder)
+
+
 def check_new_output_dir(output_dir: Path | None) -> Path:
     """``output_dir`` as a Path, refused when None or when it exists (a conversion never overwrites)."""
     if output_dir is None:
@@ -579,6 +640,7 @@ def check_new_output_dir(output_dir: Path | None) -> Path:
         raise FileExistsError(
             f"{output_dir} already exists; choose a new output_dir (nothing is overwritten)"
         )
+    check_staging(output_dir)
     return output_dir
 
 
@@ -644,26 +706,23 @@ def convert_rlds(cfg: BridgeConvertConfig) -> ConversionSummary:
         raise ValueError(
             f"no episode was written from {len(shards)} shard(s); skipped: {_sum(ordered, 'skipped')}"
         )
-    staging = output_dir.with_name(output_dir.name + ".tmp")
-    if staging.exists():  # a merge of ours that was interrupted
-        shutil.rmtree(staging)
-    # One output file per part file: LeRobot's default packing re-reads and rewrites the growing
-    # destination file for every part, ~10x its size in memory (1.9 GB at 76 MB) and quadratic time.
-    aggregate_datasets(
-        repo_ids=[f"local/{r.name}" for r in roots], aggr_repo_id=cfg.repo_id, roots=roots, aggr_root=staging,
-        concatenate_data=False, concatenate_videos=False,
-    )  # fmt: skip
-    instructions = _sum(ordered, "instructions")
-    summary = ConversionSummary(
-        output_dir=str(output_dir), split=cfg.split, action_mode=cfg.action_mode, shards=len(shards),
-        records=sum(r.records for r in ordered), episodes=sum(r.episodes for r in ordered),
-        frames=sum(r.frames for r in ordered), distinct_instructions=sum(1 for k in instructions if k.strip()),
-        blank_instructions=sum(r.blank_instructions for r in ordered), skipped=_sum(ordered, "skipped"),
-        blank_views=_sum(ordered, "blank_views"), seconds=time.perf_counter() - start,
-    )  # fmt: skip
-    check_finite_stats(staging / "meta" / "stats.json")
-    atomic_write_json(staging / SUMMARY_FILE, asdict(summary), indent=1)
-    os.rename(staging, output_dir)
+    with conversion_staging(output_dir) as staging:
+        # One output file per part file: LeRobot's default packing re-reads and rewrites the growing
+        # destination file for every part, ~10x its size in memory (1.9 GB at 76 MB) and quadratic time.
+        aggregate_datasets(
+            repo_ids=[f"local/{r.name}" for r in roots], aggr_repo_id=cfg.repo_id, roots=roots, aggr_root=staging,
+            concatenate_data=False, concatenate_videos=False,
+        )  # fmt: skip
+        instructions = _sum(ordered, "instructions")
+        summary = ConversionSummary(
+            output_dir=str(output_dir), split=cfg.split, action_mode=cfg.action_mode, shards=len(shards),
+            records=sum(r.records for r in ordered), episodes=sum(r.episodes for r in ordered),
+            frames=sum(r.frames for r in ordered), distinct_instructions=sum(1 for k in instructions if k.strip()),
+            blank_instructions=sum(r.blank_instructions for r in ordered), skipped=_sum(ordered, "skipped"),
+            blank_views=_sum(ordered, "blank_views"), seconds=time.perf_counter() - start,
+        )  # fmt: skip
+        check_finite_stats(staging / "meta" / "stats.json")
+        atomic_write_json(staging / SUMMARY_FILE, asdict(summary), indent=1)
     if not cfg.keep_parts:
         shutil.rmtree(parts)
     summary.log()

@@ -9,8 +9,9 @@ r"""BridgeData V2 from a LeRobot v2.1 copy on the Hub: upgraded to v3.0 with LeR
         --raw_dir=/data/bridge_orig_v21 --output_dir=/data/bridge_orig_lerobot
 
 The download is left untouched: LeRobot's ``lerobot.scripts.convert_dataset_v21_to_v30`` runs on a
-hard-linked copy beside the output, whose feature keys are then renamed with ``rename_map`` and checked
-against the keys our tokenizers and policy read (``action``, ``observation.state``,
+hard-linked copy in a staging folder beside the output (``<output_dir>.tmp/``, ours only when it holds our
+marker: :func:`lerobot_salt.data.bridge.conversion_staging`), whose feature keys are then renamed with
+``rename_map`` and checked against the keys our tokenizers and policy read (``action``, ``observation.state``,
 ``observation.images.<view>``), before the copy is renamed into place.
 """
 
@@ -24,7 +25,7 @@ import shutil
 from pathlib import Path
 
 from lerobot_salt.atomic import atomic_write, atomic_write_json
-from lerobot_salt.data.bridge import BridgeConvertConfig, check_new_output_dir
+from lerobot_salt.data.bridge import BridgeConvertConfig, check_new_output_dir, conversion_staging
 from lerobot_salt.data.schema import ACTION_KEY, IMAGE_PREFIX, STATE_KEY
 
 logger = logging.getLogger(__name__)
@@ -122,7 +123,8 @@ def _link_or_copy(src: str, dst: str) -> None:
 def convert_lerobot_v21(cfg: BridgeConvertConfig) -> Path:
     """Upgrade a local LeRobot v2.1 dataset to v3.0 with LeRobot's converter, rename keys, check them.
 
-    The source folder is left untouched: LeRobot's converter runs on a hard-linked copy beside the output.
+    The source folder is left untouched: LeRobot's converter runs on a hard-linked copy in the staging folder
+    beside the output (:func:`~lerobot_salt.data.bridge.conversion_staging`).
     """
     from lerobot.scripts.convert_dataset_v21_to_v30 import convert_dataset
 
@@ -135,20 +137,13 @@ def convert_lerobot_v21(cfg: BridgeConvertConfig) -> Path:
             f"{cfg.raw_dir} is a LeRobot {version} dataset; LeRobot 0.6.1 converts v2.1 only "
             "(upgrade v2.0 datasets to v2.1 with an older LeRobot's convert_dataset_v20_to_v21 first)"
         )
-    staging = output_dir.with_name(output_dir.name + ".tmp")
-    for stale in (
-        staging,
-        staging.with_name(staging.name + "_old"),
-        staging.with_name(staging.name + "_v30"),
-    ):
-        if stale.exists():  # left by an interrupted run of ours
-            shutil.rmtree(stale)
-    shutil.copytree(cfg.raw_dir, staging, copy_function=_link_or_copy)
-    if version == "v2.1":
-        convert_dataset(repo_id=cfg.repo_id, root=staging, push_to_hub=False, force_conversion=True)
-        shutil.rmtree(staging.with_name(staging.name + "_old"))  # the converter's move of our v2.1 copy
-    rename_features(staging, cfg.rename_map)
-    check_bridge_keys(staging)
-    os.rename(staging, output_dir)
+    # In our marked <output_dir>.tmp/ folder, which also holds the converter's <copy>_old / <copy>_v30 siblings.
+    with conversion_staging(output_dir) as staging:
+        shutil.copytree(cfg.raw_dir, staging, copy_function=_link_or_copy)
+        if version == "v2.1":
+            convert_dataset(repo_id=cfg.repo_id, root=staging, push_to_hub=False, force_conversion=True)
+            shutil.rmtree(staging.with_name(staging.name + "_old"))  # the converter's move of our v2.1 copy
+        rename_features(staging, cfg.rename_map)
+        check_bridge_keys(staging)
     logger.info("LeRobot %s dataset %s -> v3.0 at %s", version, cfg.raw_dir, output_dir)
     return output_dir

@@ -504,6 +504,81 @@ def test_missing_feature_is_named(tmp_path):
         convert_rlds(cfg)
 
 
+def _tree(root: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+def test_staging_left_by_an_interrupted_merge_is_removed_and_the_conversion_proceeds(tmp_path, monkeypatch):
+    raw = make_raw_dir(tmp_path / "raw", [sample_records()[:2]])
+    cfg = BridgeConvertConfig(raw_dir=raw, output_dir=tmp_path / "out", cameras=[])
+
+    real = bridge.check_finite_stats
+
+    def interrupted(path):
+        if "out.tmp" in str(path):  # the merged dataset's check, not a part's
+            raise KeyboardInterrupt
+        real(path)
+
+    monkeypatch.setattr(bridge, "check_finite_stats", interrupted)  # the run dies after the merge
+    with pytest.raises(KeyboardInterrupt):
+        convert_rlds(cfg)
+    staging = tmp_path / "out.tmp"
+    assert (staging / bridge.STAGING_MARKER).is_file() and (staging / "out" / "meta" / "info.json").is_file()
+    assert not (tmp_path / "out").exists()
+    monkeypatch.undo()
+    summary = convert_rlds(cfg)
+    assert not staging.exists() and summary.episodes == 2
+    assert load(tmp_path / "out").num_episodes == 2
+    assert not (tmp_path / "out" / bridge.STAGING_MARKER).exists()  # the marker stays with the staging folder
+
+
+@pytest.mark.parametrize("marker", [None, {"staging_for": "another_output"}])
+def test_a_staging_folder_we_did_not_write_is_refused_and_left_untouched(tmp_path, marker):
+    raw = make_raw_dir(tmp_path / "raw", [sample_records()[:1]])
+    foreign = tmp_path / "out.tmp"
+    (foreign / "meta").mkdir(parents=True)
+    (foreign / "meta" / "info.json").write_text('{"theirs": 1}')
+    if marker is not None:  # a marker written for another output is not ours either
+        (foreign / bridge.STAGING_MARKER).write_text(json.dumps(marker))
+    before = _tree(foreign)
+    cfg = BridgeConvertConfig(raw_dir=raw, output_dir=tmp_path / "out", cameras=[])
+    with pytest.raises(
+        FileExistsError, match=r"out\.tmp exists and is not a staging folder.*refusing to delete"
+    ):
+        convert_rlds(cfg)
+    assert _tree(foreign) == before
+    assert (
+        not (tmp_path / "out").exists() and not (tmp_path / "out.parts").exists()
+    )  # refused before any work
+    src = tmp_path / "bridge_v21"
+    make_v21_dataset(src, np.random.default_rng(0))
+    v21 = BridgeConvertConfig(source="lerobot_v21", raw_dir=src, output_dir=tmp_path / "out")
+    with pytest.raises(FileExistsError, match=r"out\.tmp exists and is not a staging folder"):
+        convert_lerobot_v21(v21)
+    assert _tree(foreign) == before
+
+
+def test_v21_staging_of_ours_is_removed_and_the_old_layouts_siblings_are_never_touched(tmp_path):
+    src = tmp_path / "bridge_v21"
+    make_v21_dataset(src, np.random.default_rng(1))
+    failing = BridgeConvertConfig(source="lerobot_v21", raw_dir=src, output_dir=tmp_path / "v30")
+    with pytest.raises(ValueError, match="lacks a 7-D 'action' feature"):
+        convert_lerobot_v21(failing)  # leaves its marked staging folder, the converter's siblings inside
+    assert (tmp_path / "v30.tmp" / bridge.STAGING_MARKER).is_file()
+    assert sorted(p.name for p in (tmp_path / "v30.tmp").iterdir()) == [bridge.STAGING_MARKER, "v30"]
+    # What an older lerobot-salt left beside the staging folder is not provably ours: never deleted.
+    for name in ("v30.tmp_old", "v30.tmp_v30"):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "keep.txt").write_text(name)
+    rename = {"observation.images.primary": "observation.images.image_0", "actions": "action"}
+    out = convert_lerobot_v21(
+        BridgeConvertConfig(source="lerobot_v21", raw_dir=src, output_dir=tmp_path / "v30", rename_map=rename)
+    )
+    assert load(out).num_episodes == 2 and not (tmp_path / "v30.tmp").exists()
+    for name in ("v30.tmp_old", "v30.tmp_v30"):
+        assert (tmp_path / name / "keep.txt").read_text() == name
+
+
 def test_options_are_validated_with_suggestions(tmp_path):
     with pytest.raises(ValueError, match="did you mean 'bridge_orig'"):
         BridgeConvertConfig(action_mode="bridge_org")
@@ -786,7 +861,7 @@ def test_v21_without_rename_map_says_which_keys_to_map(tmp_path):
     with pytest.raises(ValueError, match=r"lacks a 7-D 'action' feature.*'actions'.*rename_map"):
         convert_lerobot_v21(cfg)
     with pytest.raises(ValueError, match="did you mean 'actions'"):
-        rename_features(tmp_path / "v30.tmp", {"action_": "action"})  # the converted staging copy
+        rename_features(tmp_path / "v30.tmp" / "v30", {"action_": "action"})  # the converted staging copy
 
 
 def test_shipped_configs_parse():
