@@ -37,6 +37,8 @@ class BenchConfig:
     num_workers: int = 2
     # "bridge_orig" or "raw".
     action_mode: str = "bridge_orig"
+    # Store views as AV1 videos (the converter's default) or PNG frames (false: what the README's figures measured).
+    use_videos: bool = False
     # Where the scratch folder is created (the system temp dir when None); only that folder is removed after.
     work_dir: Path | None = None
 
@@ -104,7 +106,11 @@ def main(cfg: BenchConfig) -> None:
         start = time.perf_counter()
         summary = convert_rlds(
             BridgeConvertConfig(
-                raw_dir=raw, output_dir=work / "out", action_mode=cfg.action_mode, num_workers=cfg.num_workers
+                raw_dir=raw,
+                output_dir=work / "out",
+                action_mode=cfg.action_mode,
+                num_workers=cfg.num_workers,
+                use_videos=cfg.use_videos,
             )
         )
         wall = time.perf_counter() - start
@@ -115,6 +121,7 @@ def main(cfg: BenchConfig) -> None:
             "frames": summary.frames,
             "num_workers": cfg.num_workers,
             "action_mode": cfg.action_mode,
+            "use_videos": cfg.use_videos,
             "wall_s": round(wall, 1),
             "episodes_per_s": round(summary.episodes / wall, 2),
             "frames_per_s": round(summary.frames / wall, 1),
