@@ -1,6 +1,6 @@
 r"""The lerobot-salt quickstart, offline: a sequence of named, resumable stages (``make demo`` runs it).
 
-The whole demo (about 6.5 min on 2 CPU cores)::
+The whole demo (about 7.5 min on 2 CPU cores)::
 
     lerobot-salt-demo --output_dir=outputs/demo
 
@@ -64,7 +64,9 @@ compare 97, policy 34). On the 600 held-out episodes (18 verbs) SALT's ids carry
 VQ-VAE's: macro-F1 31.2 vs 14.4% (FAST 16.1), MI 1.307 vs 0.682 bits, at 2.7% more held-out L1 (0.1110 vs
 0.1081); the README's ``make demo`` section has the table. A shorter probe schedule (12 epochs, patience 3)
 on the same tokenizers gave only 17.9 vs 13.1; a 1,000-step LM gave SALT 33.4 at 8.9% more L1. The policy
-after 200 steps is still at the mean's L1 (0.0768 vs 0.0772).
+after 200 steps is still at the mean's L1 (0.0768 vs 0.0772). Stage ``closed_loop`` (measured on its own, on a
+4-step checkpoint of the same architecture at 128 px, load 7-9): 71 s for 90 episodes (lerobot-eval's start-up
+15 s, rollouts 0.57 s per episode at batch 5, videos included).
 """
 
 import difflib
