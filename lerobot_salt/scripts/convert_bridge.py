@@ -17,9 +17,10 @@ A LeRobot v2.1 conversion from the Hub, upgraded by LeRobot's own v2.1 -> v3.0 c
 
 Camera views are decoded into the pixels TFDS gives (``--jpeg_decoder=tfds``, the default: libjpeg's
 INTEGER_FAST IDCT through ``simplejpeg``); ``--jpeg_decoder=pil`` decodes with Pillow's accurate IDCT instead
-(up to 17 levels away). The default ``bridge_orig`` conversion of the shared sample (25 episodes) took 28.5
-to 30.2 s wall, imports included, on 2 cores at load average ~6 (``OMP_NUM_THREADS=1
-lerobot-salt-convert-bridge --raw_dir=../shared/data/bridge_rlds_sample/1.0.0 --output_dir=OUT``).
+(up to 17 levels away). The ``bridge_orig`` conversion of the shared sample (25 episodes) with PNG frames took
+28.5 to 30.2 s wall, imports included, on 2 cores at load average ~6 (``OMP_NUM_THREADS=1
+lerobot-salt-convert-bridge --raw_dir=../shared/data/bridge_rlds_sample/1.0.0 --output_dir=OUT
+--use_videos=false``); at load average ~15 under ``nice -n 19``, 45.3 s with the video default, 54.5 s with PNG.
 
 An interrupted RLDS conversion resumes when rerun with the same options: finished shards are kept in
 ``<output_dir>.parts/``, and are converted again when their source shard changed (size or mtime). The summary (episodes, frames, instructions, skipped records and why) is logged and
@@ -37,6 +38,7 @@ docs/bridge.md); ``--use_videos=false`` stores lossless PNG frames. ``--push_to_
 import logging
 import os
 
+import av
 import draccus
 from lerobot.utils.utils import init_logging
 
@@ -70,8 +72,11 @@ def push_dataset(cfg: BridgeConvertConfig) -> None:
 def main(cfg: BridgeConvertConfig) -> None:
     """Run the conversion the config's ``source`` names, then the upload when ``--push_to_hub``."""
     init_logging()
-    # SVT-AV1, LeRobot's video encoder, prints ~15 "Svt[info]" lines per video file unless told otherwise.
+    # Video encoding is quiet: SVT-AV1 (LeRobot's encoder) prints ~15 "Svt[info]" lines per video file unless
+    # told otherwise, and FFmpeg one "[mp4 @ ...] Starting second pass" line at INFO level (LeRobot hands
+    # FFmpeg's logging back to its default printer after each file, so its level is set there).
     os.environ.setdefault("SVT_LOG", "1")
+    av.logging.set_libav_level(av.logging.WARNING)
     check_can_push(cfg)
     if cfg.source == "rlds":
         convert_rlds(cfg)
