@@ -349,9 +349,9 @@ def _fold_units(
         return enc, dec
     a, c = a.repeat(t), c.repeat(t)  # (T*D,), time-major like the flattened chunk
     (w0, b0), (wl, bl) = enc[0], dec[-1]
-    w0d, wld = w0.double(), wl.double()  # folded in float64, stored in the checkpoint's dtype
-    first = ((w0d * (a / act_scale)).to(w0.dtype), (b0.double() + w0d @ (c / act_scale)).to(b0.dtype))
-    last = (((act_scale / a)[:, None] * wld).to(wl.dtype), ((act_scale * bl.double() - c) / a).to(bl.dtype))
+    w0d, wld = w0.double(), wl.double()  # folded in float64, rounded once to our float32
+    first = ((w0d * (a / act_scale)).float(), (b0.double() + w0d @ (c / act_scale)).float())
+    last = (((act_scale / a)[:, None] * wld).float(), ((act_scale * bl.double() - c) / a).float())
     return [first, *enc[1:]], [*dec[:-1], last]
 
 
