@@ -23,7 +23,7 @@ KEYPOINTS=${KEYPOINTS:-0}               # --policy.vision_keypoints (0: patch to
 AUX=${AUX:-0}                           # --policy.aux_action_weight (0: token cross-entropy only)
 SKIP=${SKIP:-false}                     # --policy.action_head_skip
 TOWER_DIR=${TOWER_DIR:-}                # a tower directory to use instead of a fresh one (e.g. vision_localization.py --save_tower)
-export HF_HUB_OFFLINE=1 OMP_NUM_THREADS=${OMP_NUM_THREADS:-1}
+export HF_HUB_OFFLINE=1 OMP_NUM_THREADS=${OMP_NUM_THREADS:-1} LEROBOT_SALT_FAST_QUERY=${LEROBOT_SALT_FAST_QUERY:-1}
 BIN=$(dirname "$(command -v python)")
 
 # 1. 2,000 synthetic episodes at 64 px, the demo's instruction LM, Bin / FAST / VQ-VAE / SALT (1,500 steps).

@@ -24,7 +24,7 @@ EVAL_EPISODES=${EVAL_EPISODES:-24}
 CKPT=${CKPT:-}                           # evaluate this checkpoint (e.g. 006000) instead of training to STEPS
 ASSETS=${ASSETS:-../shared/assets/maniskill}
 SEED=${SEED:-0}
-export HF_HUB_OFFLINE=1 OMP_NUM_THREADS=${OMP_NUM_THREADS:-1}
+export HF_HUB_OFFLINE=1 OMP_NUM_THREADS=${OMP_NUM_THREADS:-1} LEROBOT_SALT_FAST_QUERY=${LEROBOT_SALT_FAST_QUERY:-1}
 BIN=$(dirname "$(command -v python)")
 mkdir -p "$OUT"
 
