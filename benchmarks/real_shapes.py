@@ -184,7 +184,7 @@ def markdown(result: dict) -> str:
             f"SALT (latent {c['salt_latent']}, batch {c['salt_batch_size']} episodes, wall time): "
             f"{a['seconds_per_step']:.3f} s/step vs VQ-VAE {v['seconds_per_step']:.4f} s/step "
             f"({s['salt_over_vqvae_time']:.0f}x), {a['lm_tokens_per_step']:.0f} LM tokens/step "
-            f"({a['lm_tokens_per_s']:.0f}/s), {kind} {a['peak_memory_mb']:.0f} MB (VQ-VAE "
+            f"({a['lm_tokens_per_s']:.3g}/s), {kind} {a['peak_memory_mb']:.0f} MB (VQ-VAE "
             f"{v['peak_memory_mb']:.0f} MB).",
         ]
     return "\n".join(lines) + "\n"
