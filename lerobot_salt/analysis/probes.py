@@ -25,15 +25,30 @@ Two presets (:data:`PRESETS`, ``ProbeConfig(preset=...)`` / ``--probe.preset=``)
   clipping at 1, <= 100 epochs, patience 15; length-aware batching. ``lerobot-salt-probe``'s default.
 - ``fast``: this project's earlier, much smaller probe (width 32, 2 pre-norm GELU layers, 2 heads, FF
   2 x d_model, masked mean -> LayerNorm -> Linear; constant lr 3e-3, batch 64, no clipping, <= 40 epochs,
-  patience 6), ~30x cheaper; results bit-identical to the probe before presets existed. The Python
-  default (``ProbeConfig()``), and what the demo and ``benchmarks/salt_vs_vqvae.py`` use.
+  patience 6; length-aware batching), ~30x cheaper. The Python default (``ProbeConfig()``), and what the
+  report, the demo and ``benchmarks/salt_vs_vqvae.py`` use. With ``length_bucketing=False``
+  (``--probe.length_bucketing=false``: every batch padded to the dataset's longest episode) its results are
+  bit-identical to the probe before presets existed (the README's SALT vs VQ-VAE table was computed with that
+  batching, before this preset had length-aware batching); ``benchmarks/bench_probe.py`` measures both
+  batchings (docs/report.md, "Cost").
 
-Length-aware batching (``length_bucketing``; on in ``paper``, off in ``fast``): each epoch's shuffled episodes
-are cut into pools of :data:`BUCKET_POOL_BATCHES` batches, each pool is sorted by sequence length and cut into
-batches, the batch order is shuffled, and every batch (training and evaluation) is trimmed to its own longest
-sequence, so attention is not paid on padding up to the longest episode of the dataset. The masked positions
-never reach a real one, so trimming alone changes outputs only by float noise; the bucketed batch
-*composition* is another sampling of the same epoch.
+Length-aware batching (``length_bucketing``; on in both presets). Training batches are drawn exactly as without
+it (one seeded shuffle per epoch, cut into ``batch_size`` rows), but each batch is computed as a few
+*micro-batches* of rows of similar length, each trimmed to its own longest sequence, whose losses (weighted by
+their share of the batch) are summed before the one clipped optimizer step: the gradient of the padded batch,
+with no attention paid on padding (its cost grows with the square of the padded length; Bin's 56 tokens per
+chunk make the longest sequences). The split (:func:`micro_batches`) minimises a cost model of the rows'
+lengths. Evaluation batches are sorted by length and trimmed. The masked positions never reach a real one and
+the probe has no batch-wide layer, so the outputs, the gradient and the steps are the padded batching's up to
+float rounding; only the dropout masks are drawn differently (another draw of the same randomness).
+Batches sorted by length across the epoch (buckets) were tried first and rejected: an episode's length tells
+its verb, so length-sorted batches are nearly single-verb, and on 400 synthetic episodes the continuous probe
+lost 9 macro-F1 points (3 fold SEs) against padded batches (docs/report.md, "Cost").
+
+``attention_dropout`` (default: ``dropout``, as PyTorch's layer) is the dropout on the attention weights alone.
+Training with it at 0 lets PyTorch run its fused attention kernel, which never builds the S x S weight matrix
+(with dropout on those weights it must): about 3x cheaper per step on Bin-length sequences. That is a change of
+the probe model, not of the batching; no preset sets it.
 
 Axis letters: E episodes, S sequence positions, F input features (continuous mode), Y classes.
 """
@@ -70,7 +85,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "d_model": 32, "num_layers": 2, "num_heads": 2, "ff_mult": 2, "dropout": 0.1, "activation": "gelu",
         "norm_first": True, "pooling": "mean", "head": "norm_linear", "lr": 3e-3, "weight_decay": 0.01,
         "batch_size": 64, "max_epochs": 40, "patience": 6, "schedule": "constant", "grad_clip": 0.0,
-        "length_bucketing": False,
+        "length_bucketing": True,
     },
     "paper": {
         "d_model": 128, "num_layers": 4, "num_heads": 8, "ff_mult": 4, "dropout": 0.1, "activation": "relu",
@@ -79,8 +94,10 @@ PRESETS: dict[str, dict[str, Any]] = {
         "grad_clip": 1.0, "length_bucketing": True,
     },
 }  # fmt: skip
-# Length-aware batching: episodes are sorted by length inside pools of this many batches.
-BUCKET_POOL_BATCHES = 16
+# Length-aware batching's cost model of a micro-batch of n rows padded to S positions: n * S * (S + MICRO_LINEAR)
+# (attention ~ S^2, the rest ~ S; fitted to fast-preset step times at S = 56..448) + MICRO_OVERHEAD per micro-batch.
+MICRO_LINEAR = 64
+MICRO_OVERHEAD = 32 * 32 * (32 + MICRO_LINEAR)
 
 
 @dataclass
@@ -98,6 +115,9 @@ class ProbeConfig:
     num_heads: int | None = None
     ff_mult: int | None = None
     dropout: float | None = None
+    # Dropout on the attention weights alone (None: = dropout, PyTorch's layer; 0: the fused kernel, module
+    # docstring). No preset sets it.
+    attention_dropout: float | None = None
     # Encoder layer: activation (gelu / relu) and pre-norm (true) or post-norm (false, PyTorch's default).
     activation: str | None = None
     norm_first: bool | None = None
@@ -118,7 +138,8 @@ class ProbeConfig:
     schedule: str | None = None
     # Gradient-norm clipping (0: none).
     grad_clip: float | None = None
-    # Length-aware batching (module docstring): batches of similar lengths, each trimmed to its longest.
+    # Length-aware batching (module docstring): batches of similar lengths, each trimmed to its longest
+    # (false: shuffled batches padded to the longest episode, the earlier fast probe's batching).
     length_bucketing: bool | None = None
     # Cross-validation: StratifiedKFold folds and seed (the paper: 5, 42).
     num_folds: int = 5
@@ -132,6 +153,10 @@ class ProbeConfig:
         for name, value in PRESETS[self.preset].items():
             if getattr(self, name) is None:
                 setattr(self, name, value)
+        if self.attention_dropout is None:
+            self.attention_dropout = self.dropout
+        if not 0.0 <= self.attention_dropout < 1.0:
+            raise ValueError(f"--probe.attention_dropout must be in [0, 1), got {self.attention_dropout}")
         if self.num_folds < 2:
             raise ValueError(f"num_folds must be >= 2, got {self.num_folds}")
         if not 0.0 < self.early_stopping_fraction < 0.5:
@@ -284,6 +309,9 @@ class ProbeTransformer(nn.Module):
             activation=cfg.activation,
         )  # fmt: skip
         self.encoder = nn.TransformerEncoder(layer, cfg.num_layers, enable_nested_tensor=False)
+        attention_dropout = cfg.dropout if cfg.attention_dropout is None else cfg.attention_dropout
+        for encoder_layer in self.encoder.layers:  # the layer's own dropout applies to its weights too
+            encoder_layer.self_attn.dropout = attention_dropout
         self.norm = nn.LayerNorm(d)
         self.head = nn.Linear(d, num_classes)
         if self.head_kind == "norm_relu_dropout_linear":
@@ -346,22 +374,29 @@ def _batch(
     return xb, sb, mb
 
 
-def length_bucketed_batches(
-    lengths: torch.Tensor, batch_size: int, gen: torch.Generator
-) -> list[torch.Tensor]:
-    """One epoch of batches over ``len(lengths)`` rows, of similar lengths (module docstring).
+def micro_batches(lengths: torch.Tensor) -> list[torch.Tensor]:
+    """Split one batch (its rows' real ``lengths``) into micro-batches of similar lengths (module docstring).
 
-    A random permutation is cut into pools of ``BUCKET_POOL_BATCHES * batch_size`` rows; each pool is sorted by
-    length (stable) and cut into batches; the order of all batches is shuffled. Every row appears exactly once
-    and the number of batches is ``ceil(len / batch_size)``, as with plain shuffled batches.
+    The rows sorted by length (stable) are cut into contiguous groups that minimise the summed cost
+    ``n * S * (S + MICRO_LINEAR) + MICRO_OVERHEAD`` of each group (``n`` rows, ``S`` its longest row), by dynamic
+    programming. Returns row indices into ``lengths``; every row appears exactly once.
     """
-    perm = torch.randperm(len(lengths), generator=gen)
-    pool = batch_size * BUCKET_POOL_BATCHES
-    batches: list[torch.Tensor] = []
-    for lo in range(0, len(perm), pool):
-        p = perm[lo : lo + pool]
-        batches.extend(p[torch.argsort(lengths[p], stable=True)].split(batch_size))
-    return [batches[i] for i in torch.randperm(len(batches), generator=gen).tolist()]
+    order = torch.argsort(lengths, stable=True)
+    ls = lengths[order].tolist()
+    n = len(ls)
+    best, cut = [0.0] + [math.inf] * n, [0] * (n + 1)
+    for j in range(1, n + 1):
+        s = ls[j - 1]  # the longest row of a group ending at j - 1
+        per_row = s * (s + MICRO_LINEAR)
+        for i in range(j):
+            c = best[i] + (j - i) * per_row + MICRO_OVERHEAD
+            if c < best[j]:
+                best[j], cut[j] = c, i
+    groups, j = [], n
+    while j > 0:
+        groups.append(order[cut[j] : j])
+        j = cut[j]
+    return groups[::-1]
 
 
 def _logits(
@@ -415,15 +450,34 @@ def train_step(
 
     The gradient norm is clipped to ``grad_clip`` when it is > 0; ``sched`` (if any) steps once.
     """
-    loss = F.cross_entropy(model(*batch), y)
+    return accumulated_step(model, opt, sched, [(batch, y)], grad_clip)
+
+
+def accumulated_step(
+    model: ProbeTransformer,
+    opt: torch.optim.Optimizer,
+    sched: torch.optim.lr_scheduler.LRScheduler | None,
+    parts: Sequence[tuple[tuple[torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor]],
+    grad_clip: float,
+) -> float:
+    """One optimizer step on the batch made of ``parts`` (``((x, slot, mask), y)`` micro-batches).
+
+    The loss is the batch's mean cross-entropy: each part's mean weighted by its share of the rows; its
+    gradient is accumulated part by part, then clipped (``grad_clip`` > 0) and applied; ``sched`` steps once.
+    """
+    total = sum(len(y) for _, y in parts)
     opt.zero_grad(set_to_none=True)
-    loss.backward()
+    loss_sum = 0.0
+    for batch, y in parts:
+        loss = F.cross_entropy(model(*batch), y) * (len(y) / total)
+        loss.backward()
+        loss_sum += loss.item()
     if grad_clip > 0:
         torch.nn.utils.clip_grad_norm_(model.parameters(), grad_clip)
     opt.step()
     if sched is not None:
         sched.step()
-    return loss.item()
+    return loss_sum
 
 
 def _fit_fold(
@@ -457,13 +511,13 @@ def _fit_fold(
     epochs = tqdm(range(cfg.max_epochs), desc=desc, unit="epoch", leave=False, disable=_no_bar(progress))
     for _ in epochs:
         model.train()
-        if cfg.length_bucketing:
-            for b in length_bucketed_batches(fit_lengths, cfg.batch_size, gen):
-                train_step(model, opt, sched, _batch(fit, b, trim=True), y_fit[b], cfg.grad_clip)
-        else:
-            perm = torch.randperm(len(fit_idx), generator=gen)
-            for lo in range(0, len(perm), cfg.batch_size):
-                b = perm[lo : lo + cfg.batch_size]
+        perm = torch.randperm(len(fit_idx), generator=gen)
+        for lo in range(0, len(perm), cfg.batch_size):
+            b = perm[lo : lo + cfg.batch_size]
+            if cfg.length_bucketing:
+                parts = [(_batch(fit, b[m], trim=True), y_fit[b[m]]) for m in micro_batches(fit_lengths[b])]
+                accumulated_step(model, opt, sched, parts, cfg.grad_clip)
+            else:
                 train_step(model, opt, sched, (x_fit[b], fit.slot[b], fit.mask[b]), y_fit[b], cfg.grad_clip)
         ce = float(F.cross_entropy(_logits(model, stop, length_aware=cfg.length_bucketing), y_stop))
         epochs.set_postfix(stop_ce=f"{ce:.4f}", refresh=False)

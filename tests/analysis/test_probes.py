@@ -8,15 +8,16 @@ import pytest
 import torch
 
 from lerobot_salt.analysis.probes import (
-    BUCKET_POOL_BATCHES,
     ProbeConfig,
     ProbeInputs,
     ProbeTransformer,
+    _batch,
     _logits,
+    accumulated_step,
     continuous_inputs,
     label_entropy_bits,
-    length_bucketed_batches,
     make_optimizer,
+    micro_batches,
     mutual_information_bits,
     run_probe,
     token_inputs,
@@ -181,13 +182,14 @@ PAPER = ProbeConfig(preset="paper")
 
 
 def test_fast_preset_is_the_probe_before_presets():
-    """ProbeConfig() keeps the earlier probe's settings (its results are bit-identical to the code before)."""
+    """ProbeConfig() keeps the earlier probe's settings, with length-aware batching (false: the old batching)."""
     cfg = ProbeConfig()
     assert cfg.preset == "fast"
     assert (cfg.d_model, cfg.num_layers, cfg.num_heads, cfg.ff_mult, cfg.dropout) == (32, 2, 2, 2, 0.1)
     assert (cfg.activation, cfg.norm_first, cfg.pooling, cfg.head) == ("gelu", True, "mean", "norm_linear")
     assert (cfg.lr, cfg.weight_decay, cfg.batch_size, cfg.max_epochs, cfg.patience) == (3e-3, 0.01, 64, 40, 6)
-    assert (cfg.schedule, cfg.grad_clip, cfg.length_bucketing) == ("constant", 0.0, False)
+    assert (cfg.schedule, cfg.grad_clip, cfg.length_bucketing) == ("constant", 0.0, True)
+    assert cfg.attention_dropout == cfg.dropout == 0.1
     model = ProbeTransformer(3, cfg, vocab_size=10, max_len=8)
     assert not hasattr(model, "cls") and not hasattr(model, "head_dropout")
     assert make_optimizer(model, cfg, steps_per_epoch=4)[1] is None
@@ -320,8 +322,9 @@ def test_presets_are_selectable_from_the_cli():
         32,
         "mean",
         3e-3,
-        False,
+        True,
     )
+    assert parse("--probe.preset=fast", "--probe.length_bucketing=false").length_bucketing is False
     short = parse("--probe.max_epochs=3")  # an override keeps the rest of the paper preset
     assert (short.preset, short.max_epochs, short.d_model, short.patience) == ("paper", 3, 128, 15)
     with pytest.raises(draccus.utils.ParsingError):
@@ -329,30 +332,25 @@ def test_presets_are_selectable_from_the_cli():
 
 
 # ------------------------------------------------------------------------------------------------ length-aware batching
-def test_length_bucketed_batches_cover_every_row_once_with_similar_lengths():
-    lengths = torch.as_tensor(np.random.default_rng(0).integers(1, 200, size=1000))
-    gen = torch.Generator().manual_seed(0)
-    batches = length_bucketed_batches(lengths, 32, gen)
-    assert len(batches) == int(np.ceil(1000 / 32))
-    assert sorted(torch.cat(batches).tolist()) == list(range(1000))
-    # Inside a pool the rows are length-sorted: the padding paid is far below padding to the longest (199).
-    padded = sum(len(b) * int(lengths[b].max()) for b in batches)
-    assert padded < 0.6 * 1000 * int(lengths.max())
-    # A batch holds rows of one pool only (the pools of the same permutation), and inside a pool the batches
-    # do not interleave: ordered by their shortest row, their lengths run non-decreasing.
-    pool = 32 * BUCKET_POOL_BATCHES
-    pool_of = torch.empty(1000, dtype=torch.long)
-    pool_of[torch.randperm(1000, generator=torch.Generator().manual_seed(0))] = torch.arange(1000) // pool
-    by_pool: dict[int, list] = {}
-    for b in batches:
-        assert len(set(pool_of[b].tolist())) == 1
-        by_pool.setdefault(int(pool_of[b[0]]), []).append(sorted(lengths[b].tolist()))
-    assert len(by_pool) == 2  # 1000 rows, pools of 512
-    for runs in by_pool.values():
-        flat = [n for run in sorted(runs) for n in run]
-        assert flat == sorted(flat)
-    # Another epoch (the generator advanced) gives another batching.
-    assert [b.tolist() for b in length_bucketed_batches(lengths, 32, gen)] != [b.tolist() for b in batches]
+def test_micro_batches_cover_every_row_once_and_cut_padding():
+    rng = np.random.default_rng(0)
+    for lengths in (
+        torch.as_tensor(rng.integers(1, 200, size=64)),
+        56 * torch.as_tensor(rng.integers(3, 9, 64)),
+    ):
+        groups = micro_batches(lengths)
+        assert sorted(torch.cat(groups).tolist()) == list(range(64))
+        # Contiguous runs of the length order: every row of a group is no longer than any row of the next.
+        for g, h in zip(groups, groups[1:], strict=False):
+            assert int(lengths[g].max()) <= int(lengths[h].min())
+        padded = sum(len(g) * int(lengths[g].max()) ** 2 for g in groups)
+        assert padded < 0.6 * 64 * int(lengths.max()) ** 2  # attention work far below padding to the longest
+    # Bin-like lengths (whole chunks of 56 tokens, 6 distinct values): one group per length, no padding at all.
+    assert all(len(set(lengths[g].tolist())) == 1 for g in groups) and len(groups) == len(
+        set(lengths.tolist())
+    )
+    # Equal lengths: one group (splitting only adds overhead).
+    assert [g.tolist() for g in micro_batches(torch.full((10,), 7))] == [list(range(10))]
 
 
 def test_length_aware_evaluation_equals_padded_evaluation():
@@ -368,3 +366,113 @@ def test_length_aware_evaluation_equals_padded_evaluation():
         full = _logits(model, var, batch_size=7)
         aware = _logits(model, var, batch_size=7, length_aware=True)
         torch.testing.assert_close(aware, full, rtol=1e-5, atol=1e-5)
+
+
+def test_micro_batches_are_trimmed_to_their_own_longest_row():
+    """Every micro-batch is padded only to its own longest row, never beyond, and loses no real position."""
+    lengths = torch.as_tensor(np.random.default_rng(3).integers(1, 200, size=64))
+    mask = torch.arange(200)[None] < lengths[:, None]  # real positions first, as _pad lays them out
+    ids = torch.randint(1, 9, (64, 200)) * mask
+    inputs = ProbeInputs(ids, None, torch.zeros_like(ids), mask)
+    groups = micro_batches(lengths)
+    assert len(groups) > 1
+    for g in groups:
+        x, slot, m = _batch(inputs, g, trim=True)
+        assert x.shape == slot.shape == m.shape == (len(g), int(lengths[g].max()))
+        assert m.sum(1).tolist() == lengths[g].tolist()
+        torch.testing.assert_close(x, ids[g, : x.shape[1]])
+
+
+@pytest.mark.parametrize("preset", ["fast", "paper"])
+def test_micro_batched_step_equals_the_padded_step(preset):
+    """Without dropout, a step on length-sorted trimmed micro-batches moves the weights as the padded batch does."""
+    cfg = ProbeConfig(preset=preset, dropout=0.0, num_layers=2)
+    # Short and long rows (the cost model splits them); the long ones of mixed lengths.
+    lengths = torch.tensor([6, 3, 5, 6, 4, 6, 2, 6, 200, 180, 200, 190, 200, 200, 170, 200])
+    mask = torch.arange(200)[None] < lengths[:, None]
+    ids, slot = torch.randint(0, 20, (16, 200)) * mask, torch.arange(200).remainder(7).expand(16, 200) * mask
+    inputs, y = ProbeInputs(ids, None, slot, mask), torch.randint(0, 3, (16,))
+    states = []
+    for micro in (False, True):
+        torch.manual_seed(0)
+        model = ProbeTransformer(3, cfg, vocab_size=20, max_len=200, num_slots=7).train()
+        with torch.no_grad():
+            model.head.weight.mul_(30.0)  # a large gradient: the clipping (paper preset) is active
+        opt, sched = make_optimizer(model, cfg, steps_per_epoch=2)
+        for _ in range(2):
+            if micro:
+                groups = micro_batches(lengths)
+                assert len(groups) > 1
+                parts = [(_batch(inputs, g, trim=True), y[g]) for g in groups]
+                loss = accumulated_step(model, opt, sched, parts, cfg.grad_clip)
+            else:
+                loss = train_step(model, opt, sched, (ids, slot, mask), y, cfg.grad_clip)
+        states.append((loss, model.state_dict()))
+    assert states[0][0] == pytest.approx(states[1][0], rel=1e-5)
+    d = cfg.d_model
+    for k, v in states[0][1].items():
+        if k.endswith("self_attn.in_proj_bias"):
+            # The key bias: softmax ignores a shift shared by all keys, so its gradient is 0 up to rounding,
+            # which AdamW normalises into steps of size lr either way; the query and value biases must match.
+            torch.testing.assert_close(states[1][1][k][:d], v[:d], rtol=1e-4, atol=1e-6)
+            torch.testing.assert_close(states[1][1][k][2 * d :], v[2 * d :], rtol=1e-4, atol=1e-6)
+            continue
+        torch.testing.assert_close(states[1][1][k], v, rtol=1e-4, atol=1e-6)
+
+
+@pytest.mark.parametrize("preset", ["fast", "paper"])
+def test_padding_does_not_change_a_sequence_logits(preset):
+    """A sequence alone (no padding) and the same sequence padded with arbitrary ids give the same logits."""
+    cfg = ProbeConfig(preset=preset, num_layers=2)
+    torch.manual_seed(0)
+    model = ProbeTransformer(3, cfg, vocab_size=20, max_len=30, num_slots=7).eval()
+    n = 9
+    ids, slot = torch.randint(0, 20, (1, n)), torch.arange(n).remainder(7)[None]
+    alone = model(ids, slot, torch.ones(1, n, dtype=torch.bool))
+    padded_ids = torch.cat([ids, torch.randint(0, 20, (1, 21))], 1)
+    padded_slot = torch.cat([slot, torch.randint(0, 7, (1, 21))], 1)
+    mask = torch.arange(30)[None] < n
+    torch.testing.assert_close(model(padded_ids, padded_slot, mask), alone, rtol=1e-5, atol=1e-5)
+    # In a batch beside a longer row too (the batch max is set by the other row).
+    two = model(
+        torch.cat([padded_ids, torch.randint(0, 20, (1, 30))]), torch.cat([padded_slot, torch.zeros(1, 30, dtype=torch.long)]),
+        torch.cat([mask, torch.ones(1, 30, dtype=torch.bool)]),
+    )  # fmt: skip
+    torch.testing.assert_close(two[:1], alone, rtol=1e-5, atol=1e-5)
+    # The padding is not ignored by accident: changing a real id changes the logits.
+    changed = ids.clone()
+    changed[0, 0] = (changed[0, 0] + 1) % 20
+    assert not torch.allclose(model(changed, slot, torch.ones(1, n, dtype=torch.bool)), alone, atol=1e-4)
+
+
+def test_length_aware_probe_is_deterministic_and_without_dropout_the_padded_probe():
+    """Seeded length-aware runs repeat exactly; with dropout 0 they give the padded batching's numbers."""
+    inputs, y = token_sequences(n_per_class=12)
+    lengths = torch.as_tensor(np.random.default_rng(4).integers(4, 15, size=len(y)))
+    mask = torch.arange(14)[None] < lengths[:, None]
+    var = ProbeInputs(inputs.ids * mask, None, inputs.slot * mask, mask)
+    cfg = ProbeConfig(d_model=16, num_heads=2, num_layers=1, max_epochs=6, patience=6, num_folds=2)
+    a = run_probe(var, y, ["a", "b", "c"], cfg, progress=False)
+    b = run_probe(var, y, ["a", "b", "c"], cfg, progress=False)
+    assert a.folds == b.folds and a.confusion == b.confusion
+    # Dropout draws differ between the batchings; without dropout only float rounding does.
+    still = {**cfg.__dict__, "dropout": 0.0, "attention_dropout": 0.0}
+    aware = run_probe(var, y, ["a", "b", "c"], ProbeConfig(**still), progress=False)
+    padded = run_probe(
+        var, y, ["a", "b", "c"], ProbeConfig(**{**still, "length_bucketing": False}), progress=False
+    )
+    assert aware.confusion == padded.confusion
+    for fa, fp in zip(aware.folds, padded.folds, strict=True):
+        assert fa["cross_entropy_bits"] == pytest.approx(fp["cross_entropy_bits"], abs=1e-4)
+    assert aware.cross_entropy_bits > 0.1  # a real run (not a trivially saturated probe)
+
+
+def test_attention_dropout_defaults_to_dropout_and_reaches_every_layer():
+    model = ProbeTransformer(3, ProbeConfig(preset="paper"), vocab_size=20, max_len=8)
+    assert [layer.self_attn.dropout for layer in model.encoder.layers] == [0.1] * 4
+    cfg = ProbeConfig(attention_dropout=0.0)
+    model = ProbeTransformer(3, cfg, vocab_size=20, max_len=8)
+    assert [layer.self_attn.dropout for layer in model.encoder.layers] == [0.0, 0.0]
+    assert all(layer.dropout1.p == layer.dropout.p == 0.1 for layer in model.encoder.layers)
+    with pytest.raises(ValueError, match="attention_dropout must be in"):
+        ProbeConfig(attention_dropout=1.0)
