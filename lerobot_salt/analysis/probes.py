@@ -25,14 +25,14 @@ Two presets (:data:`PRESETS`, ``ProbeConfig(preset=...)`` / ``--probe.preset=``)
   clipping at 1, <= 100 epochs, patience 15; length-aware batching. ``lerobot-salt-probe``'s default.
 - ``fast``: this project's earlier, much smaller probe (width 32, 2 pre-norm GELU layers, 2 heads, FF
   2 x d_model, masked mean -> LayerNorm -> Linear; constant lr 3e-3, batch 64, no clipping, <= 40 epochs,
-  patience 6; length-aware batching), ~30x cheaper. The Python default (``ProbeConfig()``), and what the
-  report, the demo and ``benchmarks/salt_vs_vqvae.py`` use. With ``length_bucketing=False``
-  (``--probe.length_bucketing=false``: every batch padded to the dataset's longest episode) its results are
-  bit-identical to the probe before presets existed (the README's SALT vs VQ-VAE table was computed with that
-  batching, before this preset had length-aware batching); ``benchmarks/bench_probe.py`` measures both
-  batchings (docs/report.md, "Cost").
+  patience 6), ~30x cheaper. The Python default (``ProbeConfig()``), and what the report, the demo and
+  ``benchmarks/salt_vs_vqvae.py`` use. It pads every batch to the dataset's longest episode by default
+  (``length_bucketing=False``), so its results stay bit-identical to the probe before presets existed (the
+  README's figures); ``--probe.length_bucketing=true`` gives the same gradient up to rounding and other dropout
+  draws at less cost on long sequences (Bin); ``benchmarks/bench_probe.py`` measures both batchings
+  (docs/report.md, "Cost").
 
-Length-aware batching (``length_bucketing``; on in both presets). Training batches are drawn exactly as without
+Length-aware batching (``length_bucketing``; on in ``paper``, opt-in in ``fast``). Training batches are drawn exactly as without
 it (one seeded shuffle per epoch, cut into ``batch_size`` rows), but each batch is computed as a few
 *micro-batches* of rows of similar length, each trimmed to its own longest sequence, whose losses (weighted by
 their share of the batch) are summed before the one clipped optimizer step: the gradient of the padded batch,
@@ -85,7 +85,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "d_model": 32, "num_layers": 2, "num_heads": 2, "ff_mult": 2, "dropout": 0.1, "activation": "gelu",
         "norm_first": True, "pooling": "mean", "head": "norm_linear", "lr": 3e-3, "weight_decay": 0.01,
         "batch_size": 64, "max_epochs": 40, "patience": 6, "schedule": "constant", "grad_clip": 0.0,
-        "length_bucketing": True,
+        "length_bucketing": False,
     },
     "paper": {
         "d_model": 128, "num_layers": 4, "num_heads": 8, "ff_mult": 4, "dropout": 0.1, "activation": "relu",

@@ -182,13 +182,13 @@ PAPER = ProbeConfig(preset="paper")
 
 
 def test_fast_preset_is_the_probe_before_presets():
-    """ProbeConfig() keeps the earlier probe's settings, with length-aware batching (false: the old batching)."""
+    """ProbeConfig() keeps the earlier probe's settings, padded batching included (its figures reproduce)."""
     cfg = ProbeConfig()
     assert cfg.preset == "fast"
     assert (cfg.d_model, cfg.num_layers, cfg.num_heads, cfg.ff_mult, cfg.dropout) == (32, 2, 2, 2, 0.1)
     assert (cfg.activation, cfg.norm_first, cfg.pooling, cfg.head) == ("gelu", True, "mean", "norm_linear")
     assert (cfg.lr, cfg.weight_decay, cfg.batch_size, cfg.max_epochs, cfg.patience) == (3e-3, 0.01, 64, 40, 6)
-    assert (cfg.schedule, cfg.grad_clip, cfg.length_bucketing) == ("constant", 0.0, True)
+    assert (cfg.schedule, cfg.grad_clip, cfg.length_bucketing) == ("constant", 0.0, False)
     assert cfg.attention_dropout == cfg.dropout == 0.1
     model = ProbeTransformer(3, cfg, vocab_size=10, max_len=8)
     assert not hasattr(model, "cls") and not hasattr(model, "head_dropout")
@@ -322,9 +322,9 @@ def test_presets_are_selectable_from_the_cli():
         32,
         "mean",
         3e-3,
-        True,
+        False,
     )
-    assert parse("--probe.preset=fast", "--probe.length_bucketing=false").length_bucketing is False
+    assert parse("--probe.preset=fast", "--probe.length_bucketing=true").length_bucketing is True
     short = parse("--probe.max_epochs=3")  # an override keeps the rest of the paper preset
     assert (short.preset, short.max_epochs, short.d_model, short.patience) == ("paper", 3, 128, 15)
     with pytest.raises(draccus.utils.ParsingError):
