@@ -26,12 +26,13 @@ DataLoader workers: forked workers inherit the patched class. ``lerobot-train`` 
 and unpickles the dataset. So while enabled, a pickled ``DatasetReader`` is rebuilt through
 :func:`_rebuild_reader`, which enables the patch in the receiving process first (the pickled state itself is
 unchanged). The patch is refused, with a warning, when the installed method's source is not the LeRobot
-0.6.1 code it replaces (the ``_UPSTREAM_SOURCE`` below).
+0.6.1 code it replaces (compared by the sha256 of its source, ``_UPSTREAM_SHA256``).
 """
 
 from __future__ import annotations
 
 import copyreg
+import hashlib
 import inspect
 import logging
 import os
@@ -45,26 +46,9 @@ logger = logging.getLogger(__name__)
 # The environment variable that enables the fast path when lerobot_salt is imported ("1": on).
 ENV_VAR = "LEROBOT_SALT_FAST_QUERY"
 
-# LeRobot 0.6.1's DatasetReader._query_hf_dataset (lerobot/datasets/dataset_reader.py), dedented: the
-# code the patch replaces. Any other source (a newer LeRobot) is left alone.
-_UPSTREAM_SOURCE = '''\
-def _query_hf_dataset(self, query_indices: dict[str, list[int]]) -> dict:
-    """Query dataset for indices across keys, skipping video keys."""
-    result: dict = {}
-    for key, q_idx in query_indices.items():
-        if key in self._meta.video_keys:
-            continue
-        relative_indices = (
-            q_idx
-            if self._absolute_to_relative_idx is None
-            else [self._absolute_to_relative_idx[idx] for idx in q_idx]
-        )
-        try:
-            result[key] = torch.stack(self.hf_dataset[key][relative_indices])
-        except (KeyError, TypeError, IndexError):
-            result[key] = torch.stack(self.hf_dataset[relative_indices][key])
-    return result
-'''
+# sha256 of LeRobot 0.6.1's DatasetReader._query_hf_dataset source (lerobot/datasets/dataset_reader.py, dedented
+# with textwrap): the code the patch replaces. Any other source (a newer LeRobot) is left alone.
+_UPSTREAM_SHA256 = "b7cd376db1ae0525f80d9794a3a49314798d25a7a389260055ebf8d2a405c6b1"
 
 # The stock method, kept while the patch is on (for disable and for the cases the column path leaves to it).
 _original: Any = None
@@ -119,7 +103,7 @@ def _refusal(reader_cls: type) -> str | None:
         source = textwrap.dedent(inspect.getsource(method))
     except (OSError, TypeError) as exc:
         return f"its source cannot be read ({exc})"
-    if source != _UPSTREAM_SOURCE:
+    if hashlib.sha256(source.encode()).hexdigest() != _UPSTREAM_SHA256:
         return "its source differs from the LeRobot 0.6.1 code this patch replaces"
     return None
 
