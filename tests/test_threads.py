@@ -175,9 +175,9 @@ def test_demo_passes_its_threads_and_one_worker_to_lerobot_train(monkeypatch, tm
         seen.update(env)
         return subprocess.CompletedProcess(cmd, 0)
 
-    monkeypatch.setattr(demo, "_lerobot_train", lambda: "lerobot-train")
+    monkeypatch.setattr(demo, "_lerobot_cli", lambda name: name)
     monkeypatch.setattr(demo.subprocess, "run", fake_run)
     monkeypatch.setenv("OMP_NUM_THREADS", "7")  # the parent's variable is replaced by the chosen count
     torch.set_num_threads(2)
-    demo._run_lerobot_train(args, tmp_path / "train.log")
+    demo._run_lerobot("lerobot-train", args, tmp_path / "train.log")
     assert seen["OMP_NUM_THREADS"] == "2" and seen["HF_HUB_OFFLINE"] == "1"
