@@ -30,7 +30,6 @@ from lerobot_salt.atomic import atomic_save_figure
 from lerobot_salt.tokenizers.chunking import collate_episodes
 from lerobot_salt.tokenizers.normalization import compute_action_stats
 from lerobot_salt.tokenizers.training import evaluate_reconstruction
-from lerobot_salt.tokenizers.vqvae import VQVAETokenizer
 
 
 def _pyplot():
@@ -196,7 +195,7 @@ def prefix_l1(tok, heldout, chunk_batch: int = 4096) -> list[float]:
     target| over the real steps and all dims of every chunk, normalized units), with ``decode_prefix`` in place
     of ``decode``: its last entry is that function's ``l1``.
     """
-    g_total = tok.config.num_quantizers
+    g_total = tok.prefix_groups
     batch = collate_episodes(heldout, tok.stats, tok.config.chunk_size)
     was_training = tok.training
     tok.eval()
@@ -326,8 +325,8 @@ def section_rate_distortion(data: ReportData, options: ReportOptions, figures: P
         ("fast (refit)", f"scale={s:g}", lambda s=s: FastConfig(scale=s, **base)) for s in options.fast_scales
     ]
     for name, tok in data.tokenizers.items():
-        if isinstance(tok, VQVAETokenizer):  # residual-group prefixes 1..G-1, then the tokenizer itself (G)
-            jobs += [(name, f"groups={g}", g) for g in range(1, tok.config.num_quantizers)]
+        if tok.prefix_groups:  # residual-group prefixes 1..G-1, then the tokenizer itself (G)
+            jobs += [(name, f"groups={g}", g) for g in range(1, tok.prefix_groups)]
         jobs.append((name, "given", None))
     series: dict[str, list[dict]] = {}
     for family, setting, make in tqdm(jobs, desc="rate-distortion points", unit="point"):
@@ -338,8 +337,8 @@ def section_rate_distortion(data: ReportData, options: ReportOptions, figures: P
             if make is None:
                 tok = data.tokenizers[family]
                 point = {"setting": setting, **_rate_point(data, options, tok, heldout)}
-                if isinstance(tok, VQVAETokenizer):
-                    point["groups"] = tok.config.num_quantizers
+                if tok.prefix_groups:
+                    point["groups"] = tok.prefix_groups
                 return point
             tok = make().build(stats)
             try:

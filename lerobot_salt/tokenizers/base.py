@@ -527,6 +527,17 @@ class ActionTokenizer(nn.Module, abc.ABC):
         """Capability: how a variable-length chunk ends; None when every chunk has ``max_tokens_per_chunk`` ids."""
         return None
 
+    @property
+    def prefix_groups(self) -> int:
+        """Capability: residual groups whose prefixes :meth:`decode_prefix` decodes (a rate ladder); 0: none."""
+        return 0
+
+    def decode_prefix(self, ids: torch.Tensor, num_groups: int, mask: torch.Tensor | None = None) -> Decoded:
+        """Decode from the first ``num_groups`` residual groups only (families with ``prefix_groups > 0``)."""
+        raise NotImplementedError(
+            f"{type(self).__name__} has no residual-group prefixes (prefix_groups is 0)"
+        )
+
     def fit(self, chunks: torch.Tensor | np.ndarray) -> ActionTokenizer:
         """Fit on normalized chunks (N, T, D) in one pass and return ``self`` (fitted families only)."""
         raise TypeError(

@@ -245,6 +245,11 @@ class VQVAETokenizer(ActionTokenizer):
             )  # (B, latent_dim)
         return self._decode_latents(latents), valid
 
+    @property
+    def prefix_groups(self) -> int:
+        """Every residual group: ``decode_prefix(ids, g)`` decodes for g in ``[1, num_quantizers]``."""
+        return int(self.config.num_quantizers)
+
     @torch.no_grad()
     def decode_prefix(self, ids: torch.Tensor, num_groups: int, mask: torch.Tensor | None = None) -> Decoded:
         """Decode from the first ``num_groups`` residual groups only: the coarse-to-fine rate ladder of an RVQ.

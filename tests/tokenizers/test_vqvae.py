@@ -321,3 +321,15 @@ def test_prefix_reconstruction_error_falls_with_the_groups_after_training():
     l1 = [float((tok.decode_prefix(enc.ids, g).actions - held).abs().mean()) for g in range(1, G + 1)]
     assert l1[0] >= l1[1] >= l1[2], l1
     assert l1[2] < 0.8 * l1[0], l1  # the residual groups carry real detail, not a flat line
+
+
+def test_prefix_groups_is_a_declared_capability():
+    """Only the residual families declare a prefix ladder; the others refuse decode_prefix in one line."""
+    from lerobot_salt.tokenizers import BinConfig, VQVAEConfig
+
+    vq = VQVAEConfig(num_quantizers=3, codebook_size=8, latent_dim=8, encoder_hidden=[16]).build()
+    assert vq.prefix_groups == 3
+    binned = BinConfig(n_bins=4).build()
+    assert binned.prefix_groups == 0
+    with pytest.raises(NotImplementedError, match="no residual-group prefixes"):
+        binned.decode_prefix(torch.zeros(1, 7, dtype=torch.long), 1)
