@@ -69,6 +69,10 @@ class SaltBenchConfig:
     # ablation "same model and codebook mode as SALT, no alignment" (never chosen).
     lambdas: list[float] = field(default_factory=lambda: [0.01, 0.03, 0.1, 0.3])
     sweep_seed: int = 0
+    # A lambda fixed in advance (e.g. 0.1, the README's): skips the sweep at sweep_seed and its plot.
+    fixed_lambda: float | None = None
+    # Train and probe the rate-matched FAST and Bin rows (the Bin probe alone is over an hour on one core).
+    baselines: bool = True
     seeds: list[int] = field(default_factory=lambda: [1, 2, 3])
     # Extra SALT flags (e.g. ["--tokenizer.align.max_chunks=16"]).
     salt_args: list[str] = field(default_factory=list)
@@ -80,6 +84,8 @@ class SaltBenchConfig:
     lm_steps: int = 2000
     lm_args: list[str] = field(default_factory=list)
     # Probe preset (lerobot-salt-probe defaults to the paper's; the table in the README/docs is the fast one's).
+    # Probes of the `fast` preset land in out/probes/, any other preset's in out/probes_<preset>/, so both
+    # presets can be run on the same tokenizers (rerun with the other preset: only the probes run).
     probe_preset: str = "fast"
     # Extra probe flags.
     probe_args: list[str] = field(default_factory=list)
@@ -176,9 +182,14 @@ class Plan:
             self.tokenizer("bin", ["--tokenizer.type=bin", "--tokenizer.n_bins=2"]),
         ]
 
+    @property
+    def probes(self) -> Path:
+        preset = self.cfg.probe_preset
+        return self.out / ("probes" if preset == "fast" else f"probes_{preset}")
+
     def probe(self, name: str):
         c = self.cfg
-        out = self.out / "probes" / name
+        out = self.probes / name
         cmd = [
             str(BIN / "lerobot-salt-probe"), "--dataset.repo_id=local/synthetic_bridge", f"--dataset.root={self.data}",
             "--dataset.split=heldout", f"--dataset.val_fraction={c.val_fraction}", f"--output_dir={out}",
@@ -188,13 +199,14 @@ class Plan:
             cmd.append("--mode=continuous")
         else:
             cmd.append(f"--tokenizer={self.out / 'runs' / name / 'tokenizer'}")
-        return cmd, self.logs / f"probe_{name}.log", out / "probe.json"
+        log = f"probe_{name}.log" if c.probe_preset == "fast" else f"probe_{c.probe_preset}_{name}.log"
+        return cmd, self.logs / log, out / "probe.json"
 
 
 # ------------------------------------------------------------------------------------------------ results
 def read_run(plan: Plan, name: str) -> dict:
     metrics = json.loads((plan.out / "runs" / name / "metrics.json").read_text())
-    probe = json.loads((plan.out / "probes" / name / "probe.json").read_text())
+    probe = json.loads((plan.probes / name / "probe.json").read_text())
     last = metrics.get("train_last", {})
     return {
         "name": name,
@@ -283,24 +295,27 @@ def main(cfg: SaltBenchConfig) -> dict:
         parallel(1, [plan.build_lm()], commands)
     check = json.loads((plan.lm / "oracle_check.json").read_text())
 
-    # Sweep at sweep_seed (VQ-VAE reference + SALT at every lambda), FAST / Bin, continuous probe.
-    sweep_tasks = [
-        plan.vqvae(cfg.sweep_seed),
-        *(plan.salt(lam, cfg.sweep_seed) for lam in cfg.lambdas),
-        *plan.fixed(),
-    ]
+    # Sweep at sweep_seed (VQ-VAE reference + SALT at every lambda) unless lambda is fixed; FAST / Bin;
+    # the continuous probe.
+    sweep_lambdas = [] if cfg.fixed_lambda is not None else cfg.lambdas
+    sweep_tasks = [plan.vqvae(cfg.sweep_seed)] if sweep_lambdas else []
+    sweep_tasks += [plan.salt(lam, cfg.sweep_seed) for lam in sweep_lambdas]
+    sweep_tasks += plan.fixed() if cfg.baselines else []
     parallel(cfg.jobs, sweep_tasks, commands)
-    names = [
-        f"vqvae_s{cfg.sweep_seed}",
-        *(f"salt_l{lam:g}_s{cfg.sweep_seed}" for lam in cfg.lambdas),
-        "fast",
-        "bin",
-    ]
+    names = [f"vqvae_s{cfg.sweep_seed}"] if sweep_lambdas else []
+    names += [f"salt_l{lam:g}_s{cfg.sweep_seed}" for lam in sweep_lambdas]
+    names += ["fast", "bin"] if cfg.baselines else []
     parallel(cfg.jobs, [plan.probe(n) for n in [*names, "continuous"]], commands)
-    vq_sweep = read_run(plan, f"vqvae_s{cfg.sweep_seed}")
-    sweep = [{"lambda": lam, **read_run(plan, f"salt_l{lam:g}_s{cfg.sweep_seed}")} for lam in cfg.lambdas]
-    lam, why = choose_lambda(sweep, vq_sweep, cfg.l1_tolerance)
-    logging.info("chosen lambda %g: %s", lam, why)
+    if sweep_lambdas:
+        vq_sweep = read_run(plan, f"vqvae_s{cfg.sweep_seed}")
+        sweep = [
+            {"lambda": lam, **read_run(plan, f"salt_l{lam:g}_s{cfg.sweep_seed}")} for lam in sweep_lambdas
+        ]
+        lam, why = choose_lambda(sweep, vq_sweep, cfg.l1_tolerance)
+    else:
+        vq_sweep, sweep = None, []
+        lam, why = cfg.fixed_lambda, "fixed in advance (--fixed_lambda)"
+    logging.info("lambda %g: %s", lam, why)
 
     # The reported runs: both methods at every seed.
     final_tasks = [t for s in cfg.seeds for t in (plan.vqvae(s), plan.salt(lam, s))]
@@ -308,12 +323,12 @@ def main(cfg: SaltBenchConfig) -> dict:
     final_names = [n for s in cfg.seeds for n in (f"vqvae_s{s}", f"salt_l{lam:g}_s{s}")]
     parallel(cfg.jobs, [plan.probe(n) for n in final_names], commands)
 
-    cont = json.loads((plan.out / "probes" / "continuous" / "probe.json").read_text())
+    cont = json.loads((plan.probes / "continuous" / "probe.json").read_text())
     table = {
         "VQ-VAE": summarize([read_run(plan, f"vqvae_s{s}") for s in cfg.seeds]),
         f"SALT (lambda={lam:g})": summarize([read_run(plan, f"salt_l{lam:g}_s{s}") for s in cfg.seeds]),
-        "FAST (rate-matched)": summarize([read_run(plan, "fast")]),
-        "Bin (2 bins, rate-matched)": summarize([read_run(plan, "bin")]),
+        **({"FAST (rate-matched)": summarize([read_run(plan, "fast")]),
+            "Bin (2 bins, rate-matched)": summarize([read_run(plan, "bin")])} if cfg.baselines else {}),
         "continuous": {
             "n": 1, "macro_f1": cont["macro_f1"], "accuracy": cont["accuracy"],
             "per_class_accuracy": cont["per_class_accuracy"], "mi_bits": cont["mutual_information_bits"],
@@ -325,17 +340,19 @@ def main(cfg: SaltBenchConfig) -> dict:
         "salt_l1_ratio": salt["l1"] / vq["l1"],
         "passes": bool(salt["macro_f1"] > vq["macro_f1"] and salt["l1"] <= (1 + cfg.l1_tolerance) * vq["l1"]),
     }
-    sweep_rows = [{"lambda": r["lambda"], "macro_f1": r["macro_f1"], "l1": r["l1"]} for r in sweep]
-    plot_lambda_sweep(sweep_rows, plan.out / "lambda_sweep.png", baseline={"macro_f1": vq_sweep["macro_f1"], "l1": vq_sweep["l1"]},
-                      title=f"SALT lambda sweep (seed {cfg.sweep_seed}), synthetic dataset")  # fmt: skip
+    if sweep:
+        sweep_rows = [{"lambda": r["lambda"], "macro_f1": r["macro_f1"], "l1": r["l1"]} for r in sweep]
+        plot_lambda_sweep(sweep_rows, plan.out / "lambda_sweep.png", baseline={"macro_f1": vq_sweep["macro_f1"], "l1": vq_sweep["l1"]},
+                          title=f"SALT lambda sweep (seed {cfg.sweep_seed}), synthetic dataset")  # fmt: skip
     results = {
         "config": json.loads(json.dumps(asdict(cfg), default=str)), "lm_oracle_check": check, "lambda": lam,
         "lambda_rule": why, "sweep": sweep, "sweep_vqvae": vq_sweep, "table": table, "verdict": verdict,
         "commands": {k: shlex.join(v) for k, v in commands.items()},
     }  # fmt: skip
-    (plan.out / "results.json").write_text(json.dumps(results, indent=2))
-    write_table(plan.out / "table.md", table, commands, lam, why, check)
-    logging.info("verdict: %s\n%s", verdict, (plan.out / "table.md").read_text())
+    suffix = "" if cfg.probe_preset == "fast" else f"_{cfg.probe_preset}"
+    (plan.out / f"results{suffix}.json").write_text(json.dumps(results, indent=2))
+    write_table(plan.out / f"table{suffix}.md", table, commands, lam, why, check)
+    logging.info("verdict: %s\n%s", verdict, (plan.out / f"table{suffix}.md").read_text())
     return results
 
 
