@@ -465,6 +465,8 @@ def _convert_shard(
 ) -> ShardResult:
     from lerobot.datasets import LeRobotDataset  # heavy import, kept out of the reader's import path
 
+    from lerobot_salt.data.video import video_backend
+
     views = _resolve_views(cfg.cameras, layout)
     features = bridge_features(layout, views, cfg.use_videos)
     if part_dir.exists():  # an unfinished attempt of ours: start the shard again
@@ -501,7 +503,7 @@ def _convert_shard(
         if dataset is None:
             dataset = LeRobotDataset.create(
                 repo_id=f"local/{part_dir.name}", fps=FPS, features=features, root=part_dir,
-                robot_type=ROBOT_TYPE, use_videos=cfg.use_videos,
+                robot_type=ROBOT_TYPE, use_videos=cfg.use_videos, video_backend=video_backend(),
             )  # fmt: skip
         for i, step in enumerate(steps):
             frame = {STATE_KEY: states[i], ACTION_KEY: actions[i], "task": episode.instructions[step]}

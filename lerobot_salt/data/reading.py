@@ -215,8 +215,12 @@ def dataset_root(repo_id: str, root: str | Path | None) -> Path:
     from huggingface_hub.errors import HfHubHTTPError, HFValidationError, LocalEntryNotFoundError
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
+    from lerobot_salt.data.video import video_backend
+
     try:
-        return Path(LeRobotDataset(repo_id, root=root, download_videos=False).root)
+        return Path(
+            LeRobotDataset(repo_id, root=root, download_videos=False, video_backend=video_backend()).root
+        )
     except (HfHubHTTPError, HFValidationError, LocalEntryNotFoundError, ConnectionError, TimeoutError) as e:
         if root is not None:
             where = f"{root} is empty (no meta/info.json)"

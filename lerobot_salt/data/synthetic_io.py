@@ -252,9 +252,11 @@ def write_lerobot(root: Path, repo_id: str, cfg: SyntheticConfig, episodes: list
     """The same dataset as :func:`write_fast` through LeRobot's ``add_frame`` / ``save_episode`` (the reference)."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
+    from lerobot_salt.data.video import video_backend
+
     ds = LeRobotDataset.create(
         repo_id, fps=FPS, features=dataset_features(cfg.image_size), root=root, robot_type=ROBOT_TYPE,
-        use_videos=False, data_files_size_in_mb=cfg.data_files_size_in_mb,
+        use_videos=False, data_files_size_in_mb=cfg.data_files_size_in_mb, video_backend=video_backend(),
     )  # fmt: skip
     for index, ep in enumerate(episodes):
         _check_episode(ep, index)

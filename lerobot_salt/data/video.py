@@ -6,7 +6,8 @@ LeRobot 0.6.1 decodes with torchcodec when it imports, else with pyav. torchcode
 ``tools/install_system_deps.sh`` installs) every one fails to load, and LeRobot's
 ``get_safe_default_video_backend`` logs the whole ~105-line loading traceback before falling back to pyav.
 :func:`video_backend` makes the same choice with one line at INFO level instead; pass it as
-``LeRobotDataset(..., video_backend=video_backend())``.
+``LeRobotDataset(..., video_backend=video_backend())`` (and to ``LeRobotDataset.create``, which makes the same
+choice for reading back): every dataset lerobot-salt opens or creates does (``tests/data/test_video.py``).
 """
 
 import logging

@@ -297,6 +297,8 @@ def collect(cfg: CollectSimplerConfig) -> dict[str, Any]:
     from lerobot.datasets import LeRobotDataset
     from lerobot.utils.utils import SuppressProgressBars
 
+    from lerobot_salt.data.video import video_backend
+
     output_dir = Path(cfg.output_dir)
     _check_output_dir(output_dir)
     noise = ActionNoise(cfg.noise_xyz, cfg.noise_rot)
@@ -308,7 +310,7 @@ def collect(cfg: CollectSimplerConfig) -> dict[str, Any]:
     with staged_directory(output_dir, check=_check_output_dir) as staging, SuppressProgressBars():
         dataset = LeRobotDataset.create(
             repo_id=cfg.repo_id, fps=FPS, features=features, root=staging, robot_type=ROBOT_TYPE,
-            use_videos=False,
+            use_videos=False, video_backend=video_backend(),
         )  # fmt: skip
         for task in cfg.env.task_names:
             task_index = list(SIMPLER_TASKS).index(task)

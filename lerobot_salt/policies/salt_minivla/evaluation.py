@@ -164,6 +164,7 @@ def evaluate_checkpoint_on_dataset(
     from lerobot.datasets.factory import resolve_delta_timestamps
     from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
 
+    from lerobot_salt.data.video import video_backend
     from lerobot_salt.policies.salt_minivla.modeling_salt_minivla import SaltMinivlaPolicy
     from lerobot_salt.policies.salt_minivla.processor_salt_minivla import load_salt_minivla_processors
 
@@ -171,7 +172,10 @@ def evaluate_checkpoint_on_dataset(
     pre, post = load_salt_minivla_processors(checkpoint, device="cpu")
     meta = LeRobotDatasetMetadata(repo_id, root=root)
     dataset = LeRobotDataset(
-        repo_id, root=root, delta_timestamps=resolve_delta_timestamps(policy.config, meta)
+        repo_id,
+        root=root,
+        delta_timestamps=resolve_delta_timestamps(policy.config, meta),
+        video_backend=video_backend(),
     )
     return evaluate_policy_on_dataset(
         policy,
