@@ -77,8 +77,8 @@ __all__ = [
     "ACTION_KEY", "DIRECTION_WORDS", "EVAL_SEED", "FPS", "GENERATOR_VERSION", "IMAGE_KEY",
     "INSTRUCTION_TEMPLATES", "MOTION_ONLY_GROUPS", "PREFIXES", "ROBOT_TYPE", "ROTATION_WORDS", "STATE_KEY",
     "STATE_NAMES", "SUFFIXES", "SYNTHETIC_FILE", "VERB_CLASSES", "VERB_KIND", "VERB_WEIGHTS", "VOCABULARY",
-    "as_scene", "dataset_features", "Distractor", "ensure_dataset", "episode_rng", "episode_verbs",
-    "fill_template", "generate_episode", "generator_config", "instruction_corpus", "make_dataset",
+    "as_scene", "dart_enabled", "dataset_features", "Distractor", "ensure_dataset", "episode_rng",
+    "episode_verbs", "fill_template", "generate_episode", "generator_config", "instruction_corpus", "make_dataset",
     "make_instruction", "plan_episode", "render_frames", "sample_scene", "Scene", "SyntheticConfig",
     "verb_counts",
 ]  # fmt: skip
@@ -227,6 +227,16 @@ class SyntheticConfig:
     writer: str = "fast"
     # Parquet data file size (MB) before rolling over to the next file (LeRobot's default: 100).
     data_files_size_in_mb: float = 100.0
+    # Corrective demonstrations (DART, lerobot_salt.envs.synthetic.dart): when either std is > 0, every episode
+    # is executed by a closed-loop expert tracking the script's poses, with Gaussian noise of this std added to
+    # each executed translation (m) and rotation (rad) delta; the observations seen and the clean (corrective)
+    # actions are recorded. 0 and 0: the scripted episodes (the dataset of every earlier version).
+    dart_xyz: float = 0.0
+    dart_rot: float = 0.0
+    # Keep only episodes whose noisy run succeeds (the env's success checks): re-run with new noise up to
+    # dart_tries times, else keep the noise-free demonstration (counted in meta/synthetic.json's "dart").
+    dart_success_only: bool = False
+    dart_tries: int = 4
 
     def __post_init__(self) -> None:
         unknown = [v for v in self.verbs if v not in VERB_WEIGHTS]
@@ -260,11 +270,35 @@ class SyntheticConfig:
         for name in ("paraphrase_prob", "distractor_prob"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ValueError(f"`{name}` must be in [0, 1]. Got {getattr(self, name)}.")
+        for name, unit, most in (("dart_xyz", "m", 0.05), ("dart_rot", "rad", 0.5)):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and 0.0 <= value <= most):
+                raise ValueError(
+                    f"`{name}` is the std ({unit}) of the noise on each executed step: it must be in [0, {most}] "
+                    f"(the largest scripted steps are ~0.07 m and ~1.2 rad). Got {value}."
+                )
+        if self.dart_success_only and not dart_enabled(self):
+            raise ValueError("`dart_success_only` filters noisy runs: set `dart_xyz` or `dart_rot` > 0 too")
+        if self.dart_tries < 1:
+            raise ValueError(f"`dart_tries` must be >= 1. Got {self.dart_tries}.")
+
+
+_DART_FIELDS = ("dart_xyz", "dart_rot", "dart_success_only", "dart_tries")
+
+
+def dart_enabled(cfg: SyntheticConfig) -> bool:
+    """Whether ``cfg`` collects corrective (DART) demonstrations instead of the scripted episodes."""
+    return cfg.dart_xyz > 0.0 or cfg.dart_rot > 0.0
 
 
 def generator_config(cfg: SyntheticConfig) -> dict:
-    """The generator fields of ``cfg`` (a subclass's extra fields dropped), as written to synthetic.json."""
-    return {f.name: getattr(cfg, f.name) for f in fields(SyntheticConfig)}
+    """The generator fields of ``cfg`` (a subclass's extra fields dropped), as written to synthetic.json.
+
+    The ``dart_*`` fields only when DART is on: a scripted dataset's config is the one earlier versions wrote
+    (so ``ensure_dataset`` still reuses their datasets).
+    """
+    keep = [f.name for f in fields(SyntheticConfig) if dart_enabled(cfg) or f.name not in _DART_FIELDS]
+    return {name: getattr(cfg, name) for name in keep}
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -544,9 +578,21 @@ def make_dataset(
     with staged_directory(root, check=lambda r: _check_output(r, overwrite)) as build:
         start = time.perf_counter()
         verbs = episode_verbs(cfg)
-        episodes = [
-            generate_episode(episode_rng(cfg.seed, i), v, cfg, render=False) for i, v in enumerate(verbs)
-        ]
+        dart = None
+        if dart_enabled(cfg):
+            from lerobot_salt.envs.synthetic.dart import collect_episodes
+
+            with tqdm(total=len(verbs), desc="DART episodes", unit="ep") as bar:
+                episodes, dart = collect_episodes(cfg, verbs, lambda: bar.update(1))
+            logger.info(
+                "DART (xyz %g m, rot %g rad): the noisy runs succeeded on %.1f%% of the episodes at their first "
+                "run; %.1f%% of the written episodes' runs succeed", cfg.dart_xyz, cfg.dart_rot,
+                100 * dart["first_run_success"], 100 * dart["kept_success"],
+            )  # fmt: skip
+        else:
+            episodes = [
+                generate_episode(episode_rng(cfg.seed, i), v, cfg, render=False) for i, v in enumerate(verbs)
+            ]
         write = write_fast if cfg.writer == "fast" else write_lerobot
         with tqdm(total=len(episodes), desc="synthetic episodes", unit="ep") as progress:
             write(build, repo_id, cfg, episodes, progress)
@@ -559,6 +605,8 @@ def make_dataset(
             "verb_counts": {v: counts[v] for v in classes},
             "motion_only_groups": {k: list(v) for k, v in MOTION_ONLY_GROUPS.items()},
         }  # fmt: skip
+        if dart is not None:
+            meta["dart"] = dart
         (build / SYNTHETIC_FILE).write_text(json.dumps(meta, indent=1))
         frames = sum(len(ep[STATE_KEY]) for ep in episodes)
         logger.info(

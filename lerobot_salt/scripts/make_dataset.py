@@ -5,6 +5,12 @@ r"""Generate the synthetic BridgeV2-like LeRobotDataset (generator: ``lerobot_sa
     lerobot-salt-make-dataset --output_dir=outputs/synthetic_bridge --repo_id=local/synthetic_bridge \
         --num_episodes=500 --seed=0
 
+Corrective demonstrations (DART: the closed-loop tracking expert executed with noise, the clean actions
+recorded; ``lerobot_salt.envs.synthetic.dart``), 2,000 episodes at 64 px without distractors::
+
+    lerobot-salt-make-dataset --output_dir=outputs/synthetic_dart --num_episodes=2000 --image_size=64 \
+        --distractors=false --dart_xyz=0.003 --dart_rot=0.02
+
 From the ready config, smaller images, replacing an earlier run (the new dataset is built beside the old one
 and swapped in only once complete)::
 
@@ -18,10 +24,12 @@ Output: the dataset at ``output_dir`` (load it with ``LeRobotDataset(repo_id, ro
 """
 
 import logging
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from draccus.utils import ParsingError
 from lerobot.configs import parser
 from lerobot.utils.utils import init_logging
 
@@ -58,9 +66,14 @@ def make_synthetic_dataset(cfg: MakeDatasetConfig) -> dict:
 
 
 def main() -> None:
-    """Console entry point ``lerobot-salt-make-dataset``."""
+    """Console entry point ``lerobot-salt-make-dataset``; a bad option exits with its one-line message."""
     init_logging()
-    make_synthetic_dataset()
+    try:
+        make_synthetic_dataset()
+    except ParsingError as e:  # draccus hides the config's ValueError behind "Couldn't instantiate class ..."
+        if isinstance(e.__cause__, ValueError):
+            sys.exit(f"lerobot-salt-make-dataset: error: {e.__cause__}")
+        raise
 
 
 if __name__ == "__main__":
