@@ -9,7 +9,7 @@ os.environ["HF_HUB_OFFLINE"] = "1"
 os.environ.setdefault("TOKENIZERS_PARALLELISM", "false")
 os.environ.setdefault("WANDB_MODE", "disabled")
 
-pytest_plugins = ["tests.fixtures.tiny_models", "tests.fixtures.datasets"]
+pytest_plugins = ["tests.fixtures.tiny_models", "tests.fixtures.datasets", "tests.fixtures.hub"]
 
 _real_connect = socket.socket.connect
 

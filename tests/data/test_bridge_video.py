@@ -2,7 +2,8 @@
 
 The oracle for the pixels is the PNG path (``use_videos=False``), which test_bridge.py checks bit for bit
 against TFDS. The Hub upload runs LeRobot's ``LeRobotDataset.push_to_hub`` and huggingface_hub unchanged,
-against test_hub.py's in-memory Hub behind ``httpx.MockTransport`` (extended here to dataset repos and tags).
+against the in-memory Hub of ``tests/fixtures/hub.py`` behind ``httpx.MockTransport`` (extended here to dataset
+repos and tags).
 """
 
 import json
@@ -15,11 +16,10 @@ import httpx
 import numpy as np
 import pytest
 from huggingface_hub import constants
-from huggingface_hub.utils import _http
 
 from lerobot_salt.data.bridge import BridgeConvertConfig, convert_rlds
 from tests.data.test_bridge import make_raw_dir, sample_records, stored_frames
-from tests.tokenizers.test_hub import ENDPOINT, FakeHub
+from tests.fixtures.hub import FakeHub
 
 VIEWS = ("image_0", "image_1", "image_2", "image_3")  # the sample has no 4th view: image_3 is all zeros
 
@@ -103,7 +103,7 @@ def test_torchcodec_loads_without_the_fallback_traceback(caplog):
 
 
 class FakeDatasetHub(FakeHub):
-    """test_hub's FakeHub, serving dataset repos too (``/api/datasets/...``) and their tags."""
+    """The shared FakeHub, serving dataset repos too (``/api/datasets/...``) and their tags."""
 
     def __init__(self) -> None:
         super().__init__()
@@ -138,17 +138,9 @@ class FakeDatasetHub(FakeHub):
 
 
 @pytest.fixture
-def fake_hub(monkeypatch, tmp_path):
-    hub = FakeDatasetHub()
-    monkeypatch.setattr(constants, "HF_HUB_OFFLINE", False)
-    monkeypatch.setattr(constants, "ENDPOINT", ENDPOINT)
-    monkeypatch.setattr(constants, "HF_HUB_CACHE", str(tmp_path / "hf_cache"))
-    monkeypatch.setattr(constants, "HF_HUB_DISABLE_XET", True, raising=False)
-    monkeypatch.setenv("HF_HUB_DISABLE_XET", "1")
-    monkeypatch.delenv("HF_HUB_OFFLINE", raising=False)
-    _http.set_client_factory(lambda: httpx.Client(transport=httpx.MockTransport(hub), follow_redirects=True))
-    yield hub
-    _http.set_client_factory(_http.default_client_factory)
+def fake_hub_class():
+    """``fake_hub`` (tests/fixtures/hub.py) serves this module's :class:`FakeDatasetHub`."""
+    return FakeDatasetHub
 
 
 def test_push_to_hub_uploads_the_converted_dataset(fake_hub, tmp_path, monkeypatch):

@@ -1,203 +1,23 @@
 """Tokenizer Hub round trips through the real ``huggingface_hub`` code, with only the HTTP layer faked.
 
-:class:`FakeHub` is an in-memory Hub behind ``httpx.MockTransport`` (installed with huggingface_hub's own
-``set_client_factory``): ``create_repo``, ``create_branch``, ``upload_folder`` (preupload + ndjson commit,
-regular uploads), pull requests (``refs/pr/<n>``), ``model_info`` and the ``resolve`` downloads that
-``snapshot_download`` makes. Nothing of lerobot-salt is mocked: ``push_to_hub`` / ``from_pretrained`` run
-unchanged, and so do huggingface_hub's cache, revision and offline logic.
+``fake_hub`` (``tests/fixtures/hub.py``) is an in-memory Hub behind ``httpx.MockTransport``. Nothing of
+lerobot-salt is mocked: ``push_to_hub`` / ``from_pretrained`` run unchanged, and so do huggingface_hub's
+cache, revision and offline logic.
 """
 
 from __future__ import annotations
 
-import base64
-import hashlib
 import json
-import re
 
-import httpx
 import pytest
 import torch
-from huggingface_hub import ModelCard, constants
-from huggingface_hub.utils import _http
+from huggingface_hub import ModelCard
 
 from lerobot_salt.tokenizers import ActionTokenizer
+from tests.fixtures.hub import ENDPOINT
 from tests.tokenizers._data import fitted_tokenizer, normalized_chunks
 
-ENDPOINT = "https://huggingface.co"
 
-
-class FakeHub:
-    """An in-memory model Hub: ``repos[repo_id][ref] = {"sha": str, "files": {path: bytes}}``."""
-
-    def __init__(self) -> None:
-        self.repos: dict[str, dict[str, dict]] = {}
-        self.private: dict[str, bool] = {}
-        self.requests: list[tuple[str, str]] = []
-        self.commits: list[dict] = []  # {"repo", "ref", "summary", "description", "files"}
-        self.tokens: list[str | None] = []
-
-    # ---------------------------------------------------------------- helpers
-    def _sha(self, repo: str, ref: str, files: dict[str, bytes]) -> str:
-        digest = hashlib.sha1(f"{repo}@{ref}@{len(self.commits)}".encode())
-        for name in sorted(files):
-            digest.update(name.encode() + files[name])
-        return digest.hexdigest()
-
-    def _ref(self, repo: str, revision: str) -> dict | None:
-        refs = self.repos.get(repo, {})
-        revision = revision.replace("%2F", "/")
-        if revision in refs:
-            return refs[revision]
-        return next((r for r in refs.values() if r["sha"] == revision), None)
-
-    def files(self, repo: str, revision: str = "main") -> dict[str, bytes]:
-        return self._ref(repo, revision)["files"]
-
-    @staticmethod
-    def validate_yaml(content: str) -> list[str]:
-        """A subset of the Hub's model-card metadata rules: the fields a tokenizer card sets, with their types."""
-        import yaml
-
-        m = re.match(r"^---\n(.*?)\n---\n", content, re.S)
-        if m is None:
-            return ["no YAML metadata block at the top of README.md"]
-        try:
-            data = yaml.safe_load(m.group(1))
-        except yaml.YAMLError as e:
-            return [f"invalid YAML: {e}"]
-        if not isinstance(data, dict):
-            return ["metadata must be a mapping"]
-        errors = []
-        for key in ("license", "library_name", "base_model"):
-            if key in data and not isinstance(data[key], str):
-                errors.append(f"{key} must be a string")
-        for key in ("tags", "datasets"):  # a single string is accepted too (LeRobot's policy cards use one)
-            value = [data[key]] if isinstance(data.get(key), str) else data.get(key, [])
-            if not (isinstance(value, list) and all(isinstance(t, str) for t in value)):
-                errors.append(f"{key} must be a string or a list of strings")
-        return errors
-
-    # ---------------------------------------------------------------- the HTTP handler
-    def __call__(self, request: httpx.Request) -> httpx.Response:
-        path = request.url.path
-        self.requests.append((request.method, path))
-        auth = request.headers.get("authorization")
-        self.tokens.append(auth.removeprefix("Bearer ") if auth else None)
-        if request.method == "POST" and path == "/api/repos/create":
-            body = json.loads(request.content)
-            repo = f"{body['organization']}/{body['name']}" if body.get("organization") else body["name"]
-            if repo in self.repos:
-                return httpx.Response(
-                    409, json={"error": "You already created this model repo", "url": f"{ENDPOINT}/{repo}"}
-                )
-            self.repos[repo] = {"main": {"sha": self._sha(repo, "main", {}), "files": {}}}
-            self.private[repo] = (
-                body.get("visibility", "private" if body.get("private") else "public") == "private"
-            )
-            return httpx.Response(200, json={"url": f"{ENDPOINT}/{repo}", "name": repo})
-        if (
-            request.method == "POST" and path == "/api/validate-yaml"
-        ):  # the README.md metadata, as the Hub checks it
-            errors = self.validate_yaml(json.loads(request.content)["content"])
-            return httpx.Response(400 if errors else 200, json={"errors": [{"message": e} for e in errors]})
-        m = re.fullmatch(r"/api/models/([^/]+/[^/]+)/branch/(.+)", path)
-        if m and request.method == "POST":
-            repo, branch = m.groups()
-            if branch in self.repos[repo]:
-                return httpx.Response(409, json={"error": "Reference already exists"})
-            self.repos[repo][branch] = dict(self.repos[repo]["main"])
-            return httpx.Response(200, json={})
-        m = re.fullmatch(r"/api/models/([^/]+/[^/]+)/preupload/(.+)", path)
-        if m:
-            files = json.loads(request.content)["files"]
-            modes = [{"path": f["path"], "uploadMode": "regular", "shouldIgnore": False} for f in files]
-            return httpx.Response(200, json={"files": modes})
-        m = re.fullmatch(r"/api/models/([^/]+/[^/]+)/commit/(.+)", path)
-        if m and request.method == "POST":
-            return self._commit(m.group(1), m.group(2), request)
-        m = re.fullmatch(r"/api/models/([^/]+/[^/]+)/tree/([^/]+)", path)
-        if m and request.method == "GET":
-            ref = self._ref(*m.groups())
-            if ref is None:
-                return httpx.Response(
-                    404, headers={"X-Error-Code": "RevisionNotFound"}, json={"error": "not found"}
-                )
-            tree = [
-                {"type": "file", "path": name, "size": len(data), "oid": hashlib.sha1(data).hexdigest()}
-                for name, data in sorted(ref["files"].items())
-            ]
-            return httpx.Response(200, json=tree)
-        m = re.fullmatch(r"/api/models/([^/]+/[^/]+)(?:/revision/(.+))?", path)
-        if m and request.method == "GET":
-            repo, revision = m.group(1), m.group(2) or "main"
-            ref = self._ref(repo, revision)
-            if ref is None:
-                return httpx.Response(
-                    404, headers={"X-Error-Code": "RepoNotFound"}, json={"error": "not found"}
-                )
-            siblings = [{"rfilename": name, "size": len(data)} for name, data in sorted(ref["files"].items())]
-            return httpx.Response(
-                200,
-                json={"id": repo, "modelId": repo, "sha": ref["sha"], "siblings": siblings, "private": False},
-            )
-        m = re.fullmatch(r"/([^/]+/[^/]+)/resolve/([^/]+)/(.+)", path)
-        if m:
-            repo, revision, name = m.groups()
-            ref = self._ref(repo, revision)
-            if ref is None or name not in ref["files"]:
-                return httpx.Response(404, headers={"X-Error-Code": "EntryNotFound"})
-            data = ref["files"][name]
-            headers = {
-                "X-Repo-Commit": ref["sha"],
-                "ETag": f'"{hashlib.sha1(data).hexdigest()}"',
-                "Content-Length": str(len(data)),
-            }
-            return httpx.Response(200, headers=headers, content=b"" if request.method == "HEAD" else data)
-        return httpx.Response(404, json={"error": f"FakeHub: no route for {request.method} {path}"})
-
-    def _commit(self, repo: str, revision: str, request: httpx.Request) -> httpx.Response:
-        revision = revision.replace("%2F", "/")
-        lines = [json.loads(line) for line in request.content.decode().splitlines() if line.strip()]
-        header = next(v["value"] for v in lines if v["key"] == "header")
-        added = {
-            v["value"]["path"]: base64.b64decode(v["value"]["content"]) for v in lines if v["key"] == "file"
-        }
-        if revision not in self.repos[repo]:
-            return httpx.Response(404, headers={"X-Error-Code": "RevisionNotFound"}, json={"error": revision})
-        pr_url = None
-        if request.url.params.get("create_pr") == "1":
-            n = sum(ref.startswith("refs/pr/") for ref in self.repos[repo]) + 1
-            target = f"refs/pr/{n}"
-            self.repos[repo][target] = {"files": dict(self.repos[repo][revision]["files"])}
-            pr_url = f"{ENDPOINT}/{repo}/discussions/{n}"
-        else:
-            target = revision
-        files = {**self.repos[repo][target]["files"], **added}
-        sha = self._sha(repo, target, files)
-        self.repos[repo][target] = {"sha": sha, "files": files}
-        self.commits.append({"repo": repo, "ref": target, **header, "files": sorted(added)})
-        return httpx.Response(
-            200,
-            json={"commitUrl": f"{ENDPOINT}/{repo}/commit/{sha}", "commitOid": sha, "pullRequestUrl": pr_url},
-        )
-
-
-@pytest.fixture
-def fake_hub(monkeypatch, tmp_path):
-    """huggingface_hub online against a :class:`FakeHub` (no socket), with a fresh cache under ``tmp_path``."""
-    hub = FakeHub()
-    monkeypatch.setattr(constants, "HF_HUB_OFFLINE", False)
-    monkeypatch.setattr(constants, "ENDPOINT", ENDPOINT)
-    monkeypatch.setattr(constants, "HF_HUB_CACHE", str(tmp_path / "hf_cache"))
-    monkeypatch.setattr(constants, "HF_HUB_DISABLE_XET", True, raising=False)
-    monkeypatch.setenv("HF_HUB_DISABLE_XET", "1")
-    monkeypatch.delenv("HF_HUB_OFFLINE", raising=False)
-    _http.set_client_factory(lambda: httpx.Client(transport=httpx.MockTransport(hub), follow_redirects=True))
-    yield hub
-    _http.set_client_factory(_http.default_client_factory)
-
-
-# ---------------------------------------------------------------------------------------------- tests
 @pytest.mark.parametrize("name", ["bin", "fast", "vqvae"])
 def test_push_then_load_by_repo_id_gives_the_same_tokenizer(name, fake_hub):
     tok = fitted_tokenizer(name)
