@@ -282,8 +282,8 @@ class SaltMinivla(nn.Module):
             raise ValueError(f"{OBS_STATE!r} has non-finite values in sample(s) {bad} of the batch")
         return state
 
-    def embed_prefix(self, batch: dict[str, Tensor]) -> tuple[Tensor, Tensor]:
-        """[State token,] patches of every camera, then the prompt: embeddings (B, S, H_lm) and mask (B, S)."""
+    def check_inputs(self, batch: dict[str, Tensor]) -> tuple[list[Tensor], Tensor]:
+        """The checked cameras (float (B, 3, H, W) each) and prompt ids (B, L_p); errors name the samples."""
         if OBS_LANGUAGE_TOKENS not in batch:
             raise KeyError(
                 f"batch has no {OBS_LANGUAGE_TOKENS!r}: the preprocessor lacks its salt_minivla_prompt step "
@@ -298,6 +298,13 @@ class SaltMinivla(nn.Module):
                 f"batch sizes differ: {named} image(s) but {text_ids.shape[0]} prompt(s) (task); give one "
                 "instruction per sample (observation['task'] = a list of B strings) and one image per sample"
             )
+        if self.state_projector is not None:
+            self._state(batch)
+        return images, text_ids
+
+    def embed_prefix(self, batch: dict[str, Tensor]) -> tuple[Tensor, Tensor]:
+        """[State token,] patches of every camera, then the prompt: embeddings (B, S, H_lm) and mask (B, S)."""
+        images, text_ids = self.check_inputs(batch)
         patches = [self.projector(self.vision(img)) for img in images]  # each (B, N, H_lm)
         if self.state_projector is not None:
             patches.insert(0, self.state_projector(self._state(batch))[:, None])  # (B, 1, H_lm)
@@ -406,6 +413,16 @@ class SaltMinivla(nn.Module):
     def generate(self, batch: dict[str, Tensor]) -> tuple[Tensor, Tensor]:
         """Greedy, KV-cached, constrained decoding of one chunk per sample -> tokenizer ids (B, L), mask (B, L).
 
+        :meth:`greedy`, and an error naming the samples whose logits were NaN.
+        """
+        ids, mask, nan = self.greedy(batch)
+        raise_on_nan_logits(nan)
+        return ids, mask
+
+    @torch.no_grad()
+    def greedy(self, batch: dict[str, Tensor]) -> tuple[Tensor, Tensor, Tensor]:
+        """Greedy, KV-cached, constrained decoding: ids (B, L), mask (B, L), and NaN logits seen (B,) bool.
+
         Without a stop rule (Bin, VQ) every sample gets ``tokens_per_chunk`` ids; with one (FAST) a sample stops
         when its ids complete a chunk (``action_vocab.greedy_step``) and pads with id 0 until all have. The
         ``end_tokens`` are never decoded: the chunk is complete without them (miniVLA's unconstrained
@@ -456,12 +473,7 @@ class SaltMinivla(nn.Module):
                 use_cache=True,
             )
             next_pos = next_pos + 1
-        if bool(nan.any()):
-            raise ValueError(
-                f"the LM gave NaN action logits for sample(s) {nan.nonzero().flatten().tolist()} of the batch "
-                "(non-finite weights or inputs); no action is returned"
-            )
-        return ids[:, : j + 1], mask[:, : j + 1]
+        return ids[:, : j + 1], mask[:, : j + 1], nan
 
     def action_token_input_embeddings(self) -> Tensor:
         """The LM input embeddings of the action tokens, (num_blocks, K, H_lm) float32 on CPU (the ``E_in`` probe).
@@ -472,6 +484,35 @@ class SaltMinivla(nn.Module):
         vocab = self.action_vocab
         weight = self.lm.get_input_embeddings().weight[vocab.start : vocab.end]
         return weight.detach().float().cpu().view(vocab.num_blocks, vocab.k, -1).clone()
+
+
+def raise_on_nan_logits(nan: Tensor) -> None:
+    """The error for NaN action logits (B,) bool: a NaN logit's argmax would be a silent id 0."""
+    if bool(nan.any()):
+        raise ValueError(
+            f"the LM gave NaN action logits for sample(s) {nan.nonzero().flatten().tolist()} of the batch "
+            "(non-finite weights or inputs); no action is returned"
+        )
+
+
+def sample_of_batch(batch: dict[str, Any], i: int, size: int) -> dict[str, Any]:
+    """Sample ``i`` of a preprocessed batch of ``size`` as the batch of one the preprocessor would have made.
+
+    Per-sample tensors and lists are sliced to ``[i : i + 1]``; the prompt loses the left padding that only
+    the batch's longer prompts needed (a batch of one is padded to its own length, i.e. not at all).
+    """
+    out: dict[str, Any] = {}
+    for key, value in batch.items():
+        per_sample = (isinstance(value, Tensor) and value.ndim > 0 and value.shape[0] == size) or (
+            isinstance(value, list | tuple) and len(value) == size
+        )
+        out[key] = value[i : i + 1] if per_sample else value
+    mask = out.get(OBS_LANGUAGE_ATTENTION_MASK)
+    if mask is not None and OBS_LANGUAGE_TOKENS in out and bool(mask.bool().any()):
+        start = int(mask[0].bool().int().argmax())  # the first real token; padding is on the left
+        out[OBS_LANGUAGE_TOKENS] = out[OBS_LANGUAGE_TOKENS][:, start:]
+        out[OBS_LANGUAGE_ATTENTION_MASK] = mask[:, start:]
+    return out
 
 
 class SaltMinivlaPolicy(PreTrainedPolicy):
@@ -621,17 +662,49 @@ class SaltMinivlaPolicy(PreTrainedPolicy):
         """Greedy constrained decoding of one chunk per sample -> normalized actions (B, T, D).
 
         With ``aux_decode`` (a diagnostic) the auxiliary head's regressed chunk instead: what the LM's state
-        after the prompt knows, without its token head.
+        after the prompt knows, without its token head. With ``batch_invariant`` (the default) a batch is
+        computed one sample at a time (:meth:`_predict_samples`), so each sample's chunk is bit for bit the
+        one it gets in a batch of one.
         """
+        size = self.model.batch_size(batch)
+        if self.config.batch_invariant and size > 1:
+            return self._predict_samples(batch, size)
         if self.config.aux_decode:
             return self.model.aux_action_chunk(batch)
         ids, mask = self.generate_action_ids(batch)
+        actions, valid = self._decode(ids, mask, self._last_action)
+        self._handle_invalid(valid)
+        return actions
+
+    def _predict_samples(self, batch: dict[str, Tensor], size: int) -> Tensor:
+        """``predict_action_chunk`` of every sample alone (:func:`sample_of_batch`), stacked -> (B, T, D).
+
+        The whole batch is checked first and the NaN / malformed-chunk rules see the whole batch, so every
+        error names the batch's samples as the batched computation would.
+        """
+        self.eval()
+        self.model.check_inputs(batch)
+        samples = [sample_of_batch(batch, i, size) for i in range(size)]
+        if self.config.aux_decode:
+            return torch.cat([self.model.aux_action_chunk(sample) for sample in samples])
+        with self.model.autocast():
+            greedy = [self.model.greedy(sample) for sample in samples]
+        raise_on_nan_logits(torch.cat([nan for _, _, nan in greedy]))
+        self.last_decode_steps = max(ids.shape[1] for ids, _, _ in greedy)
         prev = self._last_action
+        decoded = [
+            self._decode(ids, mask, None if prev is None else prev[i : i + 1])
+            for i, (ids, mask, _) in enumerate(greedy)
+        ]
+        self._handle_invalid(torch.cat([valid for _, valid in decoded]))
+        return torch.cat([actions for actions, _ in decoded])
+
+    def _decode(self, ids: Tensor, mask: Tensor, prev: Tensor | None) -> tuple[Tensor, Tensor]:
+        """The tokenizer's normalized chunks (B, T, D) and validity (B,) of ids / mask (B, L)."""
         if prev is None:  # episode start: the previous action is "gripper open, no motion"
             prev = torch.ones(ids.shape[0], self.config.action_dim)
         decoded = self.action_tokenizer.decode(ids, mask, prev_action=prev)  # invalid rows: its fallback
-        self._handle_invalid(decoded.valid)
-        return decoded.actions.to(ids.device)  # (B, T, D) normalized
+        return decoded.actions.to(ids.device), decoded.valid
 
     @torch.no_grad()
     def select_action(self, batch: dict[str, Tensor], **kwargs: Any) -> Tensor:
