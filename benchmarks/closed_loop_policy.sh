@@ -9,6 +9,8 @@
 # second recipe of docs/closed_loop.md ("A second recipe"):
 #   DISTRACTORS=false STATS_QUANTILE=0 TOKENIZER_STEPS=3000 TOWER=resnet SCHEDULE=cosine STEPS=3000 \
 #       EPISODES_PER_VERB=5 bash benchmarks/closed_loop_policy.sh
+# Corrective (DART) demonstrations instead of the scripted ones (docs/closed_loop.md, "Corrective demonstrations"):
+#   DART_XYZ=0.003 DART_ROT=0.02 OUT=outputs/closed_loop_dart ... bash benchmarks/closed_loop_policy.sh
 set -euo pipefail
 OUT=${OUT:-outputs/closed_loop}
 STEPS=${STEPS:-4000}
@@ -23,6 +25,9 @@ KEYPOINTS=${KEYPOINTS:-0}               # --policy.vision_keypoints (0: patch to
 AUX=${AUX:-0}                           # --policy.aux_action_weight (0: token cross-entropy only)
 SKIP=${SKIP:-false}                     # --policy.action_head_skip
 TOWER_DIR=${TOWER_DIR:-}                # a tower directory to use instead of a fresh one (e.g. vision_localization.py --save_tower)
+DART_XYZ=${DART_XYZ:-0}                 # corrective demonstrations: --dataset.dart_xyz (m; 0 and DART_ROT 0: the scripted episodes)
+DART_ROT=${DART_ROT:-0}                 # --dataset.dart_rot (rad)
+DART_SUCCESS_ONLY=${DART_SUCCESS_ONLY:-false}  # --dataset.dart_success_only (needs DART_XYZ or DART_ROT > 0)
 export HF_HUB_OFFLINE=1 OMP_NUM_THREADS=${OMP_NUM_THREADS:-1} LEROBOT_SALT_FAST_QUERY=${LEROBOT_SALT_FAST_QUERY:-1}
 BIN=$(dirname "$(command -v python)")
 
@@ -30,7 +35,8 @@ BIN=$(dirname "$(command -v python)")
 # The tokenizer recipe these figures were measured with (the demo's defaults before it moved to the benchmark's
 # recipe on its own 8 px dataset): trained on this dataset's 90% split, encoder [256, 256], 20 warmup steps.
 "$BIN/lerobot-salt-demo" --output_dir="$OUT/base" --dataset.image_size=64 --dataset.num_episodes=2000 \
-    --dataset.distractors="$DISTRACTORS" --tokenizers.steps="$TOKENIZER_STEPS" \
+    --dataset.distractors="$DISTRACTORS" --dataset.dart_xyz="$DART_XYZ" --dataset.dart_rot="$DART_ROT" \
+    --dataset.dart_success_only="$DART_SUCCESS_ONLY" --tokenizers.steps="$TOKENIZER_STEPS" \
     --tokenizers.dataset=dataset --tokenizers.val_fraction=0.1 --tokenizers.encoder_hidden='[256,256]' \
     --tokenizers.warmup_steps=20 \
     --tokenizers.stats_quantile="$STATS_QUANTILE" --stages='[dataset,instruction_lm,tokenizers]'
