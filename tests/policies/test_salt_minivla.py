@@ -212,7 +212,7 @@ def test_batch_size_change_without_reset_is_an_error(tiny_policies):
     policy.reset()
     first = policy.select_action(two)
     assert first.shape == (2, 7)
-    torch.testing.assert_close(first, policy.predict_action_chunk(two)[:, 0], rtol=0, atol=0)
+    torch.testing.assert_close(first, policy.predict_action_chunk_per_sample(two)[:, 0], rtol=0, atol=0)
     policy.reset()
 
 
@@ -384,36 +384,39 @@ def test_fast_decoding_always_spells_one_chunk(tiny_policies):
 
 
 @pytest.mark.parametrize("kind", ["vqvae", "fast"])
-def test_each_sample_of_a_batch_gets_its_chunk_alone_bit_for_bit(kind, distinct_policies):
+def test_each_sample_of_a_batch_gets_its_actions_alone_bit_for_bit(kind, distinct_policies):
     """``lerobot-eval --eval.batch_size=N`` plays the sequential run's episodes (issue 15, docs/simpler.md).
 
     A batched float computation rounds differently from a batch of one (measured on the trained SimplerEnv
     policy: decoded chunks ~1e-7 apart from the same ids, LM logits ~5e-6), and contact physics amplified that
-    into different episodes. Each sample's chunk (and each served action) must therefore equal the one it gets
-    alone exactly, also when its prompt was left-padded to a longer one in the batch (the 4 frames have 4
-    instructions of different lengths). ``batch_invariant=False`` is the batched computation: close, not equal.
+    into different episodes. With ``batch_invariant`` (the default) each sample's served actions must equal
+    the ones it gets alone exactly, also when its prompt was left-padded to a longer one in the batch (the 4
+    frames have 4 instructions of different lengths). ``batch_invariant=False`` is the batched computation:
+    close, not equal.
     """
     policy, pre, _, ds = distinct_policies(kind)
-    frames = (0, 17, 33, 50)
+    frames, n = (0, 17, 33, 50), policy.config.n_action_steps
     batch = pre(fixed_batch(ds, frames))
     assert not batch[OBS_LANGUAGE_ATTENTION_MASK].all()  # some prompts are padded: the case is exercised
     alone = [pre(fixed_batch(ds, (f,))) for f in frames]
-    policy.reset()
-    together = policy.predict_action_chunk(batch)
-    served = torch.stack([policy.select_action(batch) for _ in range(policy.config.n_action_steps)], dim=1)
-    for i, one in enumerate(alone):
+
+    def serve(b) -> torch.Tensor:
         policy.reset()
+        return torch.stack([policy.select_action(b) for _ in range(n)], dim=1)  # (B, n, D)
+
+    served, per_sample = serve(batch), policy.predict_action_chunk_per_sample(batch)
+    for i, one in enumerate(alone):
         chunk = policy.predict_action_chunk(one)[0]
-        assert torch.equal(together[i], chunk), (i, (together[i] - chunk).abs().max())
-        assert torch.equal(served[i], chunk[: policy.config.n_action_steps])
+        assert torch.equal(per_sample[i], chunk), (i, (per_sample[i] - chunk).abs().max())
+        assert torch.equal(served[i], serve(one)[0]), i
     policy.config.batch_invariant = False
     try:
-        policy.reset()
-        batched = policy.predict_action_chunk(batch)
+        batched = serve(batch)
     finally:
         policy.config.batch_invariant = True
         policy.reset()
-    torch.testing.assert_close(batched, together, rtol=0, atol=1e-4)
+    torch.testing.assert_close(batched, served, rtol=0, atol=1e-4)
+    torch.testing.assert_close(batched, policy.predict_action_chunk(batch)[:, :n], rtol=0, atol=0)
 
 
 def test_select_action_serves_the_chunk_then_reset_clears_it(tiny_policies):

@@ -87,13 +87,13 @@ class SaltMinivlaConfig(PreTrainedConfig):
         aux_decode: a diagnostic (needs a policy trained with ``aux_action_weight > 0``): execute the auxiliary
             head's regressed chunk instead of decoding tokens, e.g. ``lerobot-eval --policy.aux_decode=true``,
             to tell what the LM knows from what its token head emits.
-        batch_invariant: True (the default): ``predict_action_chunk`` / ``select_action`` compute a batch one
-            sample at a time (its prompt without the batch's left padding), so every sample's actions are
-            bit for bit those of a batch of one, and ``lerobot-eval --eval.batch_size=N`` plays exactly the
-            sequential run's episodes. A batched matmul rounds differently from a single row (~1e-7 on the
-            decoded chunk) and SimplerEnv's contact physics amplifies that into other episodes
-            (docs/simpler.md, "Speed"). False: one batched forward (faster on a GPU; results then depend on
-            the batch size).
+        batch_invariant: True (the default): ``select_action`` (the closed loop of ``lerobot-eval``) computes a
+            batch one sample at a time (its prompt without the batch's left padding), so every sample's actions
+            are bit for bit those of a batch of one and ``lerobot-eval --eval.batch_size=N`` plays exactly the
+            sequential run's episodes. A batched matmul rounds differently from a single row (~1e-8 on the
+            executed action) and SimplerEnv's contact physics amplifies that into other episodes
+            (docs/simpler.md, "Speed"). False: one batched forward (faster on a GPU; results then depend on the
+            batch size). ``predict_action_chunk`` (dataset evaluation) is always batched.
         action_tokenizer: directory or hub id of a tokenizer saved by ``lerobot-salt-train-tokenizer``
             (``bin``, ``fast``, ``vqvae``; a SALT tokenizer is saved as ``vqvae``).
         action_tokenizer_config: *resolved*: the tokenizer's config JSON (its weights are in the policy's
@@ -166,7 +166,7 @@ class SaltMinivlaConfig(PreTrainedConfig):
     action_head_skip: bool = False
     # Diagnostic: execute the auxiliary head's chunk instead of the decoded tokens (needs aux_action_weight > 0).
     aux_decode: bool = False
-    # Inference one sample at a time, so a sample's actions do not depend on the batch (batched eval == sequential).
+    # select_action one sample at a time: a sample's actions do not depend on the batch (batched eval == sequential).
     batch_invariant: bool = True
 
     # Action tokenizer (frozen).

@@ -662,13 +662,9 @@ class SaltMinivlaPolicy(PreTrainedPolicy):
         """Greedy constrained decoding of one chunk per sample -> normalized actions (B, T, D).
 
         With ``aux_decode`` (a diagnostic) the auxiliary head's regressed chunk instead: what the LM's state
-        after the prompt knows, without its token head. With ``batch_invariant`` (the default) a batch is
-        computed one sample at a time (:meth:`_predict_samples`), so each sample's chunk is bit for bit the
-        one it gets in a batch of one.
+        after the prompt knows, without its token head. One batched computation: a sample's chunk may differ
+        in the last bits from the one it gets alone (:meth:`predict_action_chunk_per_sample` does not).
         """
-        size = self.model.batch_size(batch)
-        if self.config.batch_invariant and size > 1:
-            return self._predict_samples(batch, size)
         if self.config.aux_decode:
             return self.model.aux_action_chunk(batch)
         ids, mask = self.generate_action_ids(batch)
@@ -676,13 +672,16 @@ class SaltMinivlaPolicy(PreTrainedPolicy):
         self._handle_invalid(valid)
         return actions
 
-    def _predict_samples(self, batch: dict[str, Tensor], size: int) -> Tensor:
+    @torch.no_grad()
+    def predict_action_chunk_per_sample(self, batch: dict[str, Tensor]) -> Tensor:
         """``predict_action_chunk`` of every sample alone (:func:`sample_of_batch`), stacked -> (B, T, D).
 
-        The whole batch is checked first and the NaN / malformed-chunk rules see the whole batch, so every
-        error names the batch's samples as the batched computation would.
+        Each sample's chunk is bit for bit the one it gets in a batch of one (a batched matmul rounds
+        differently from a single row). The whole batch is checked first and the NaN / malformed-chunk rules
+        see the whole batch, so every error names the batch's samples as the batched computation would.
         """
         self.eval()
+        size = self.model.batch_size(batch)
         self.model.check_inputs(batch)
         samples = [sample_of_batch(batch, i, size) for i in range(size)]
         if self.config.aux_decode:
@@ -708,7 +707,12 @@ class SaltMinivlaPolicy(PreTrainedPolicy):
 
     @torch.no_grad()
     def select_action(self, batch: dict[str, Tensor], **kwargs: Any) -> Tensor:
-        """One normalized action (B, D) per call, from the queue of the last decoded chunk."""
+        """One normalized action (B, D) per call, from the queue of the last decoded chunk.
+
+        With ``batch_invariant`` (the default) the chunk of a batch is computed one sample at a time
+        (:meth:`predict_action_chunk_per_sample`), so a sample's actions do not depend on the batch it is in
+        and ``lerobot-eval --eval.batch_size=N`` plays the sequential run's episodes (docs/simpler.md).
+        """
         self.eval()
         if len(self._action_queue) > 0:
             queued, now = self._action_queue[0].shape[0], self.model.batch_size(batch)
@@ -718,7 +722,9 @@ class SaltMinivlaPolicy(PreTrainedPolicy):
                     "call policy.reset() whenever the environments change (lerobot-eval does at every rollout)"
                 )
         if len(self._action_queue) == 0:
-            chunk = self.predict_action_chunk(batch)[:, : self.config.n_action_steps]  # (B, n, D)
+            per_sample = self.config.batch_invariant and self.model.batch_size(batch) > 1
+            predict = self.predict_action_chunk_per_sample if per_sample else self.predict_action_chunk
+            chunk = predict(batch)[:, : self.config.n_action_steps]  # (B, n, D)
             self._action_queue.extend(chunk.transpose(0, 1))
         action = self._action_queue.popleft()
         self._last_action = action.detach().cpu()  # what a tokenizer's fallback chunk may hold
