@@ -195,9 +195,66 @@ def atomic_save_figure(fig: Any, path: str | os.PathLike, **savefig_kwargs: Any)
     return atomic_write(path, lambda tmp: fig.savefig(tmp, **savefig_kwargs))
 
 
+# The marker file that makes ``<target>.tmp`` a staging folder of ours (``staged_directory(keep_on_failure=True)``).
+STAGING_MARKER = ".lerobot-salt-staging.json"
+
+
+def staging_holder(target: str | os.PathLike) -> Path:
+    """The fixed staging folder ``<target>.tmp`` of ``staged_directory(target, keep_on_failure=True)``."""
+    target = Path(target)
+    return target.with_name(target.name + ".tmp")
+
+
+def _staging_is_ours(holder: Path, target: Path) -> bool:
+    """``holder`` is a plain folder holding our marker, written for ``target``'s name."""
+    marker = holder / STAGING_MARKER
+    if holder.is_symlink() or not holder.is_dir() or marker.is_symlink() or not marker.is_file():
+        return False
+    try:
+        return json.loads(marker.read_text()).get("staging_for") == target.name
+    except (OSError, ValueError, AttributeError):
+        return False
+
+
+def check_staging(target: str | os.PathLike) -> None:
+    """Refuse a ``<target>.tmp`` that is not a staging folder of ours (run it before any work starts).
+
+    Ours: a plain folder holding ``STAGING_MARKER`` written for ``target``'s name, or an empty folder (a run
+    of ours interrupted before it wrote the marker: nothing to lose).
+
+    Raises:
+        FileExistsError: naming the folder, which is left as it is.
+    """
+    target = Path(target)
+    holder = staging_holder(target)
+    if not (holder.exists() or holder.is_symlink()) or _staging_is_ours(holder, target):
+        return
+    if holder.is_dir() and not holder.is_symlink() and not any(holder.iterdir()):
+        return  # empty: an interrupted run of ours that had not written its marker yet; nothing to lose
+    raise FileExistsError(
+        f"{holder} exists and is not a staging folder of lerobot-salt (no {STAGING_MARKER} for "
+        f"{target.name}): refusing to delete it; move it away or choose another output_dir"
+    )
+
+
+def _marked_holder(target: Path) -> Path:
+    """Make ``<target>.tmp`` afresh (a folder of ours left by an interrupted run is removed) and mark it ours."""
+    holder = staging_holder(target)
+    check_staging(target)
+    if holder.is_dir():
+        logger.info("removing %s, left by an interrupted run", holder)
+        shutil.rmtree(holder)
+    holder.mkdir(parents=True)
+    atomic_write_json(holder / STAGING_MARKER, {"staging_for": target.name}, indent=1)
+    return holder
+
+
 @contextmanager
 def staged_directory(
-    target: str | os.PathLike, check: Callable[[Path], None] | None = None
+    target: str | os.PathLike,
+    check: Callable[[Path], None] | None = None,
+    *,
+    keep_on_failure: bool = False,
 ) -> Iterator[Path]:
     """Yield a path (not yet created) beside ``target``; on success it becomes ``target``, whole.
 
@@ -205,17 +262,32 @@ def staged_directory(
     (when given) runs again on ``target`` (it may have changed while the body ran), an empty ``target``
     folder is removed, and the build is renamed into place. A ``target`` that still exists then (one the
     caller's check allowed to be replaced) is swapped out first and removed afterwards; if the swap fails it
-    is put back. On error or success the temp holder (and a replaced ``target``) is removed, so nothing
-    half-built is ever left under the final name.
+    is put back. Nothing half-built is ever left under the final name.
+
+    The build's holder (beside ``target``, so the rename stays on one filesystem) is, by default, a fresh
+    hidden ``.<name>.partial-*`` folder, removed on error and on success alike (with a replaced ``target``).
+    With ``keep_on_failure`` it is the fixed folder ``<target>.tmp`` (:func:`staging_holder`), marked ours by
+    ``STAGING_MARKER``: on error it is left for inspection, and the next run removes it before building; a
+    ``<target>.tmp`` we did not write is refused (:func:`check_staging`), never deleted. The build may write
+    siblings of its own into the holder (LeRobot's v2.1 converter does); they go with it.
 
     Args:
         target: the final directory; its parent is created when missing.
         check: ``check(target)`` raises when ``target`` may not be replaced (e.g. ``FileExistsError``).
+        keep_on_failure: build in the marked ``<target>.tmp`` and leave it there when the body or the commit
+            fails.
+
+    Raises:
+        FileExistsError: before the body runs, with ``keep_on_failure``, for a ``<target>.tmp`` not ours.
     """
     target = Path(target)
-    target.parent.mkdir(parents=True, exist_ok=True)
-    holder = Path(tempfile.mkdtemp(prefix=f".{target.name}.partial-", dir=target.parent))
+    if keep_on_failure:
+        holder = _marked_holder(target)
+    else:
+        target.parent.mkdir(parents=True, exist_ok=True)
+        holder = Path(tempfile.mkdtemp(prefix=f".{target.name}.partial-", dir=target.parent))
     build = holder / target.name
+    done = False
     try:
         yield build
         if check is not None:
@@ -232,5 +304,7 @@ def staged_directory(
         else:
             os.rename(build, target)
         chmod_like_umask(target)
+        done = True
     finally:
-        shutil.rmtree(holder, ignore_errors=True)
+        if done or not keep_on_failure:
+            shutil.rmtree(holder, ignore_errors=True)

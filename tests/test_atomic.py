@@ -208,3 +208,56 @@ def test_staged_directory_renames_whole_swaps_when_allowed_and_keeps_target_on_e
         build.mkdir()
         (build / "c.txt").write_text("4")
     assert (empty / "c.txt").read_text() == "4"
+
+
+def test_staged_directory_keep_on_failure_leaves_a_marked_holder_and_never_deletes_a_foreign_one(tmp_path):
+    from lerobot_salt.atomic import STAGING_MARKER, check_staging, staged_directory
+
+    target, holder = tmp_path / "out", tmp_path / "out.tmp"
+    with pytest.raises(RuntimeError), staged_directory(target, keep_on_failure=True) as build:
+        assert build == holder / "out"
+        build.mkdir()
+        (build / "half.txt").write_text("half")
+        raise RuntimeError("writer crashed")
+    assert not target.exists()  # left for inspection, marked for this target
+    assert (holder / "out" / "half.txt").read_text() == "half"
+    assert json.loads((holder / STAGING_MARKER).read_text()) == {"staging_for": "out"}
+
+    def taken(t):  # a target that appeared while the body ran is not replaced; an empty folder is
+        if t.exists() and any(t.iterdir()):
+            raise FileExistsError(f"{t} is taken")
+
+    target.mkdir()
+    (target / "theirs.txt").write_text("theirs")
+    with (
+        pytest.raises(FileExistsError, match="is taken"),
+        staged_directory(target, check=taken, keep_on_failure=True) as build,
+    ):
+        assert [p.name for p in holder.iterdir()] == [STAGING_MARKER]  # the crashed run's build was removed
+        build.mkdir()
+        (build / "a.txt").write_text("1")
+    assert sorted(p.name for p in target.iterdir()) == ["theirs.txt"]  # refused at commit: untouched
+    assert (holder / "out" / "a.txt").read_text() == "1"  # and the build kept
+    (target / "theirs.txt").unlink()
+    with staged_directory(target, check=taken, keep_on_failure=True) as build:  # an empty folder is replaced
+        build.mkdir()
+        (build / "a.txt").write_text("2")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"] and (target / "a.txt").read_text() == "2"
+
+    for marker in (None, {"staging_for": "another"}):  # unmarked, or marked for another target: not ours
+        other = tmp_path / "other.tmp"
+        other.mkdir(exist_ok=True)
+        (other / "keep.txt").write_text("theirs")
+        if marker is not None:
+            (other / STAGING_MARKER).write_text(json.dumps(marker))
+        before = sorted(p.name for p in other.iterdir())
+        with pytest.raises(FileExistsError, match=r"other\.tmp exists and is not a staging folder.*refusing"):
+            check_staging(tmp_path / "other")
+        with (
+            pytest.raises(FileExistsError, match=r"other\.tmp exists and is not a staging folder"),
+            staged_directory(tmp_path / "other", keep_on_failure=True),
+        ):
+            raise AssertionError("the body must not run")
+        assert sorted(p.name for p in other.iterdir()) == before
+        assert (other / "keep.txt").read_text() == "theirs"
+    assert not (tmp_path / "other").exists()

@@ -56,9 +56,8 @@ import os
 import shutil
 import time
 from collections import Counter
-from collections.abc import Iterator
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-from contextlib import contextmanager
+from contextlib import AbstractContextManager
 from dataclasses import asdict, dataclass, field
 from io import BytesIO
 from pathlib import Path
@@ -68,7 +67,15 @@ import simplejpeg
 from PIL import Image
 from tqdm import tqdm
 
-from lerobot_salt.atomic import atomic_write, atomic_write_json
+# STAGING_MARKER (conversion_staging's marker) lives in lerobot_salt.atomic; named here too (tests use it).
+from lerobot_salt.atomic import STAGING_MARKER as STAGING_MARKER
+from lerobot_salt.atomic import (
+    atomic_write,
+    atomic_write_json,
+    check_staging,
+    staged_directory,
+    staging_holder,
+)
 from lerobot_salt.data.rlds import RLDSLayout, TFRecord, iter_tfrecord, load_rlds_layout, parse_example
 
 # Moved to lerobot_salt.data.rlds; kept for one release (benchmarks/bench_convert_bridge.py imports it here).
@@ -574,63 +581,26 @@ def _parts_dir(output_dir: Path) -> Path:
     return output_dir.with_name(output_dir.name + ".parts")
 
 
-# The marker file that makes ``<output_dir>.tmp`` a staging folder of ours (see conversion_staging).
-STAGING_MARKER = ".lerobot-salt-staging.json"
+def _refuse_taken_output(output_dir: Path) -> None:
+    """At commit: an ``output_dir`` that appeared while converting is never replaced (an empty folder is)."""
+    empty_dir = output_dir.is_dir() and not output_dir.is_symlink() and not any(output_dir.iterdir())
+    if (output_dir.exists() or output_dir.is_symlink()) and not empty_dir:
+        raise FileExistsError(
+            f"{output_dir} appeared during the conversion; nothing is overwritten: the converted dataset is "
+            f"left in {staging_holder(output_dir)}"
+        )
 
 
-def _staging_holder(output_dir: Path) -> Path:
-    return output_dir.with_name(output_dir.name + ".tmp")
-
-
-def _staging_is_ours(holder: Path, output_dir: Path) -> bool:
-    """``holder`` is a plain folder holding our marker, written for ``output_dir``'s name."""
-    marker = holder / STAGING_MARKER
-    if holder.is_symlink() or not holder.is_dir() or marker.is_symlink() or not marker.is_file():
-        return False
-    try:
-        return json.loads(marker.read_text()).get("staging_for") == output_dir.name
-    except (OSError, ValueError, AttributeError):
-        return False
-
-
-def check_staging(output_dir: Path) -> None:
-    """Refuse a ``<output_dir>.tmp`` that is not a staging folder of ours (run before any work starts).
-
-    Raises:
-        FileExistsError: naming the folder, which is left as it is.
-    """
-    holder = _staging_holder(output_dir)
-    if not (holder.exists() or holder.is_symlink()) or _staging_is_ours(holder, output_dir):
-        return
-    if holder.is_dir() and not holder.is_symlink() and not any(holder.iterdir()):
-        return  # empty: an interrupted run of ours that had not written its marker yet; nothing to lose
-    raise FileExistsError(
-        f"{holder} exists and is not a staging folder of a lerobot-salt conversion (no {STAGING_MARKER} for "
-        f"{output_dir.name}): refusing to delete it; move it away or choose another output_dir"
-    )
-
-
-@contextmanager
-def conversion_staging(output_dir: Path) -> Iterator[Path]:
+def conversion_staging(output_dir: Path) -> AbstractContextManager[Path]:
     """Yield the path (not yet created) to build ``output_dir``'s dataset at; on success it becomes ``output_dir``.
 
-    The build lives in ``<output_dir>.tmp/``, a folder of ours marked by ``STAGING_MARKER`` (LeRobot's v2.1
-    converter writes its ``<build>_old`` / ``<build>_v30`` siblings in there too). A ``<output_dir>.tmp`` left by
-    an interrupted run of ours (marker present) is removed first; one we did not write is refused
-    (:func:`check_staging`), never deleted. On success the folder is removed; on failure it is left for
-    inspection (the next run removes it).
+    :func:`lerobot_salt.atomic.staged_directory` with ``keep_on_failure``: the build lives in
+    ``<output_dir>.tmp/``, a folder of ours marked by ``STAGING_MARKER`` (LeRobot's v2.1 converter writes its
+    ``<build>_old`` / ``<build>_v30`` siblings in there too). A ``<output_dir>.tmp`` left by an interrupted run
+    of ours (marker present) is removed first; one we did not write is refused (:func:`check_staging`), never
+    deleted. On success the folder is removed; on failure it is left for inspection (the next run removes it).
     """
-    holder = _staging_holder(output_dir)
-    check_staging(output_dir)
-    if holder.is_dir():
-        logger.info("removing %s, left by an interrupted conversion", holder)
-        shutil.rmtree(holder)
-    holder.mkdir(parents=True)
-    atomic_write_json(holder / STAGING_MARKER, {"staging_for": output_dir.name}, indent=1)
-    build = holder / output_dir.name
-    yield build
-    os.rename(build, output_dir)
-    shutil.rmtree(holder)
+    return staged_directory(output_dir, check=_refuse_taken_output, keep_on_failure=True)
 
 
 def check_new_output_dir(output_dir: Path | None) -> Path:

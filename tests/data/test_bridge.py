@@ -532,6 +532,24 @@ def test_staging_left_by_an_interrupted_merge_is_removed_and_the_conversion_proc
     assert not (tmp_path / "out" / bridge.STAGING_MARKER).exists()  # the marker stays with the staging folder
 
 
+def test_an_output_dir_made_during_the_conversion_is_not_replaced(tmp_path, monkeypatch):
+    raw = make_raw_dir(tmp_path / "raw", [sample_records()[:2]])
+    cfg = BridgeConvertConfig(raw_dir=raw, output_dir=tmp_path / "out", cameras=[])
+    real = bridge.check_finite_stats
+
+    def someone_writes_the_output(path):
+        if "out.tmp" in str(path):  # the merged dataset's check: the conversion is about to commit
+            (tmp_path / "out").mkdir()
+            (tmp_path / "out" / "theirs.txt").write_text("theirs")
+        real(path)
+
+    monkeypatch.setattr(bridge, "check_finite_stats", someone_writes_the_output)
+    with pytest.raises(FileExistsError, match=r"out appeared during the conversion.*left in .*out\.tmp$"):
+        convert_rlds(cfg)
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["theirs.txt"]
+    assert (tmp_path / "out.tmp" / "out" / "meta" / "info.json").is_file()  # the converted dataset, kept
+
+
 @pytest.mark.parametrize("marker", [None, {"staging_for": "another_output"}])
 def test_a_staging_folder_we_did_not_write_is_refused_and_left_untouched(tmp_path, marker):
     raw = make_raw_dir(tmp_path / "raw", [sample_records()[:1]])
