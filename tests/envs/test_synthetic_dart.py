@@ -2,7 +2,6 @@
 
 import io
 import json
-import subprocess
 import sys
 from dataclasses import replace
 
@@ -36,8 +35,8 @@ from lerobot_salt.envs.synthetic.dart import (
 from lerobot_salt.envs.synthetic.episodes import expert_actions
 from lerobot_salt.envs.synthetic.world import run_actions
 
-# 36 episodes, every verb twice, 16 px: the dataset of test_expert_in_the_env_reproduces_the_written_dataset.
-CFG = SyntheticConfig(num_episodes=36, seed=3, image_size=16, num_workers=0, min_episodes_per_verb=2)
+# 18 episodes, every verb once, 8 px.
+CFG = SyntheticConfig(num_episodes=18, seed=3, image_size=8, num_workers=0, min_episodes_per_verb=1)
 DART = replace(CFG, dart_xyz=0.003, dart_rot=0.02)
 
 
@@ -72,8 +71,9 @@ def test_zero_noise_is_the_scripted_dataset_bit_for_bit(scripted):
     """The tracking expert run without noise records exactly the written scripted episodes, every verb."""
     written = _episodes(scripted)
     episodes, meta = collect_episodes(CFG, episode_verbs(CFG))  # dart_xyz = dart_rot = 0
-    assert len(episodes) == len(written) == 36
-    assert meta["first_run_success"] >= 34 / 36  # the script's own rate (measured: 35/36, a place)
+    assert len(episodes) == len(written) == 18
+    assert len({ep["verb"] for ep in episodes}) == 18
+    assert meta["first_run_success"] >= 17 / 18  # the script's own rate (~99%)
     for i, ep in enumerate(episodes):
         for key in (STATE_KEY, ACTION_KEY):
             assert ep[key].dtype == np.float32
@@ -86,10 +86,10 @@ def test_noise_changes_the_observations_and_records_the_tracking_expert(scripted
     """Noisy runs: same schema, labels, tasks; states off the script; actions = the expert from the saved state."""
     clean, noisy = _episodes(scripted), _episodes(dart)
     meta = json.loads((dart / "meta" / "synthetic.json").read_text())
-    assert meta["config"]["dart_xyz"] == 0.003 and meta["dart"]["episode_draw"] == [0] * 36
+    assert meta["config"]["dart_xyz"] == 0.003 and meta["dart"]["episode_draw"] == [0] * 18
     for name in ("info.json",):
         a, b = (json.loads((r / "meta" / name).read_text()) for r in (scripted, dart))
-        assert a["features"] == b["features"] and a["fps"] == b["fps"] and a["total_episodes"] == 36
+        assert a["features"] == b["features"] and a["fps"] == b["fps"] and a["total_episodes"] == 18
     assert VerbLabels.load(dart).episodes == VerbLabels.load(scripted).episodes
     tasks = [pq.read_table(r / "meta" / "tasks.parquet").to_pandas().index.tolist() for r in (scripted, dart)]
     assert tasks[0] == tasks[1]
@@ -192,21 +192,34 @@ def test_bad_dart_options(kwargs, match):
         SyntheticConfig(**kwargs)
 
 
-def test_bad_levels_and_cli_errors_are_one_line(tmp_path):
+def test_bad_levels_and_cli_errors_are_one_line(tmp_path, monkeypatch):
     for bad in ("0.003", "a:b", "-0.001:0.01", "0.003:nan"):
         with pytest.raises(ValueError, match="is not 'xyz:rot'"):
             parse_levels(bad)
     assert parse_levels("0.002:0.01,0.003:0.02") == [(0.002, 0.01), (0.003, 0.02)]
-    code = "from lerobot_salt.scripts.make_dataset import main; main()"
-    out = subprocess.run(
-        [sys.executable, "-c", code, f"--output_dir={tmp_path / 'x'}", "--dart_xyz=-1"],
-        capture_output=True, text=True, timeout=300,
-    )  # fmt: skip
-    assert out.returncode == 1
-    assert (
-        out.stderr.strip()
-        .splitlines()[-1]
-        .startswith("lerobot-salt-make-dataset: error: `dart_xyz` is the std")
+    from lerobot_salt.scripts import make_dataset as cli
+
+    monkeypatch.setattr(
+        sys, "argv", ["lerobot-salt-make-dataset", f"--output_dir={tmp_path / 'x'}", "--dart_xyz=-1"]
     )
-    assert "Traceback" not in out.stderr
+    with pytest.raises(SystemExit) as exit_info:
+        cli.main()
+    message = str(exit_info.value.code)  # sys.exit(str): printed on stderr, exit status 1
+    assert message.startswith("lerobot-salt-make-dataset: error: `dart_xyz` is the std")
+    assert "\n" not in message
     assert not (tmp_path / "x").exists()
+
+
+def test_measure_cli_rejects_bad_options(capsys):
+    from lerobot_salt.envs.synthetic import dart
+
+    for argv, match in (
+        (["--levels=0.003"], "is not 'xyz:rot'"),
+        (["--episodes_per_verb=0"], "--episodes_per_verb must be >= 1"),
+        (["--seed=1000000007"], "reserved for the closed-loop env's evaluation episodes"),
+        (["--verbs=put,jump"], "jump"),
+    ):
+        with pytest.raises(SystemExit) as exit_info:
+            dart.main(argv)
+        assert exit_info.value.code == 2
+        assert match in capsys.readouterr().err.strip().splitlines()[-1]

@@ -177,9 +177,10 @@ def collect_episodes(
     to ``cfg.dart_tries`` runs; if none succeeds, its noise-free run (the scripted demonstration) is kept.
 
     Returns:
-        the episodes (unrendered, :func:`dart_episode`'s keys without ``executed``) and the summary written to
-        ``meta/synthetic.json``'s ``dart``: settings, action bounds, per verb episodes / first-run successes /
-        re-drawn / noise-free, and per episode the kept draw (-1: noise-free) and its run's verdict.
+        the episodes (unrendered: :func:`dart_episode`'s keys but ``executed``, ``reference``, ``clipped``) and
+        the summary written to ``meta/synthetic.json``'s ``dart``: settings, action bounds, per verb episodes /
+        first-run successes / re-run (first run failed, with ``success_only``) / written noise-free, and per
+        episode the kept draw (-1: noise-free) and whether its run succeeded.
     """
     from lerobot_salt.data.synthetic import episode_rng, plan_episode
 
