@@ -10,7 +10,8 @@ names an image column.
 - :func:`read_columns`, :func:`vector_column`: any columns of the data files, filtered by episode;
 - :func:`task_names`, :func:`episode_instructions`: ``meta/tasks.parquet`` and ``meta/episodes``;
 - :func:`split_episodes`: the deterministic held-out split by episode (90/10, seed 42);
-- :func:`check_dataset_dir`, :func:`dataset_root`: a dataset folder given on the command line.
+- :func:`check_dataset_dir`, :func:`dataset_root`: a dataset folder given on the command line;
+- :class:`ActionDatasetConfig`: a CLI's ``--dataset.*`` options naming a dataset's action column.
 """
 
 from __future__ import annotations
@@ -53,6 +54,18 @@ class Episode:
     def length(self) -> int:
         """Number of frames T_ep."""
         return int(self.actions.shape[0])
+
+
+@dataclass
+class ActionDatasetConfig:
+    """The LeRobotDataset whose actions a command reads (the first arguments of :func:`load_episodes`)."""
+
+    # Dataset repo id (any name for a local dataset).
+    repo_id: str = "local/dataset"
+    # Local dataset directory (holding meta/info.json); None: LeRobot's cache / the Hub.
+    root: str | None = None
+    # The action feature.
+    action_key: str = "action"
 
 
 def split_episodes(

@@ -70,6 +70,7 @@ from scipy.fft import dct
 from tokenizers import Tokenizer
 
 from lerobot_salt.atomic import atomic_directory
+from lerobot_salt.data.reading import ActionDatasetConfig
 from lerobot_salt.tokenizers.base import (
     ActionTokenizer,
     StopRule,
@@ -793,15 +794,6 @@ def export_lerobot_fast(tokenizer: FastTokenizer, directory: str | os.PathLike) 
 
 # ----------------------------------------------------------------- CLI
 @dataclass
-class InteropDatasetConfig:
-    """The dataset an import takes its statistics and rate from."""
-
-    repo_id: str = "local/dataset"
-    root: str | None = None
-    action_key: str = "action"
-
-
-@dataclass
 class FastInteropConfig:
     """``--import_from=<LeRobot FAST dir>`` or ``--export_from=<lerobot-salt FAST dir>``, and ``--output_dir``.
 
@@ -812,7 +804,8 @@ class FastInteropConfig:
     output_dir: str = ""
     import_from: str | None = None
     export_from: str | None = None
-    dataset: InteropDatasetConfig = field(default_factory=InteropDatasetConfig)
+    # The dataset an import takes its statistics and rate from.
+    dataset: ActionDatasetConfig = field(default_factory=ActionDatasetConfig)
     chunk_size: int | None = None
     action_dim: int | None = None
     gripper_dims: list[int] = field(default_factory=list)

@@ -69,6 +69,7 @@ from typing import Any, NamedTuple
 import numpy as np
 import torch
 
+from lerobot_salt.data.reading import ActionDatasetConfig
 from lerobot_salt.tokenizers.normalization import ActionStats
 from lerobot_salt.tokenizers.vqvae import VQVAEConfig, VQVAETokenizer
 
@@ -395,15 +396,6 @@ def codes_from_minivla_token_ids(token_ids: torch.Tensor, tokenizer_len: int) ->
 
 # ----------------------------------------------------------------- CLI
 @dataclass
-class MinivlaDatasetConfig:
-    """The LeRobot dataset an import may take its statistics from (instead of ``--dataset_statistics``)."""
-
-    repo_id: str = "local/dataset"
-    root: str | None = None
-    action_key: str = "action"
-
-
-@dataclass
 class MinivlaInteropConfig:
     """``--import_from=<miniVLA VQ folder>``, ``--output_dir``, and where the statistics come from.
 
@@ -416,7 +408,8 @@ class MinivlaInteropConfig:
     output_dir: str = ""
     dataset_statistics: str | None = None
     dataset_key: str | None = None
-    dataset: MinivlaDatasetConfig = field(default_factory=MinivlaDatasetConfig)
+    # The LeRobot dataset an import may take its statistics from (instead of --dataset_statistics).
+    dataset: ActionDatasetConfig = field(default_factory=ActionDatasetConfig)
     gripper_dims: list[int] = field(default_factory=lambda: [6])
     # "unit": the checkpoint saw grippers as 0 / 1 (miniVLA's pipeline); "signed": as -1 / +1.
     gripper_convention: str = "unit"

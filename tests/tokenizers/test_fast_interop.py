@@ -22,10 +22,10 @@ import torch
 from scipy.fft import dct as scipy_dct
 from tokenizers import Tokenizer, decoders, models, pre_tokenizers, processors
 
+from lerobot_salt.data.reading import ActionDatasetConfig
 from lerobot_salt.tokenizers import ActionStats, ActionTokenizer, BinConfig, FastConfig
 from lerobot_salt.tokenizers.fast_interop import (
     FastInteropConfig,
-    InteropDatasetConfig,
     LeRobotFastTokenizer,
     export_lerobot_fast,
     import_lerobot_fast,
@@ -427,4 +427,4 @@ def test_export_refuses_what_it_cannot_write(tmp_path):
         (tmp_path / "again" / "processor_config.json").read_text()
     )
     with pytest.raises(ValueError, match="exactly one of"):
-        run_interop(FastInteropConfig(output_dir=str(tmp_path / "x"), dataset=InteropDatasetConfig()))
+        run_interop(FastInteropConfig(output_dir=str(tmp_path / "x"), dataset=ActionDatasetConfig()))
