@@ -221,17 +221,21 @@ def read_run(plan: Plan, name: str) -> dict:
     }
 
 
+# The per-run figures summarize() averages over seeds (each with its sample std).
+SUMMARY_KEYS = (
+    "l1",
+    "macro_f1",
+    "accuracy",
+    "per_class_accuracy",
+    "mi_bits",
+    "bits_per_timestep",
+    "tokens_per_chunk",
+)
+
+
 def summarize(rows: list[dict]) -> dict:
     out = {"n": len(rows), "runs": [r["name"] for r in rows]}
-    for k in (
-        "l1",
-        "macro_f1",
-        "accuracy",
-        "per_class_accuracy",
-        "mi_bits",
-        "bits_per_timestep",
-        "tokens_per_chunk",
-    ):
+    for k in SUMMARY_KEYS:
         v = np.array([r[k] for r in rows], dtype=float)
         out[k], out[f"{k}_std"] = float(v.mean()), float(v.std(ddof=1)) if len(v) > 1 else 0.0
     return out

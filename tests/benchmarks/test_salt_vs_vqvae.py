@@ -18,17 +18,13 @@ def _bench():
     return bench
 
 
-def _fake_row(name: str) -> dict:
-    keys = (
-        "l1",
-        "macro_f1",
-        "accuracy",
-        "per_class_accuracy",
-        "mi_bits",
-        "bits_per_timestep",
-        "tokens_per_chunk",
-    )
-    return {"name": name, **dict.fromkeys(keys, 0.5 if "salt" in name else 0.4), "align_loss": None}
+def _fake_row(bench, name: str) -> dict:
+    """A read_run row with every figure summarize() averages."""
+    return {
+        "name": name,
+        **dict.fromkeys(bench.SUMMARY_KEYS, 0.5 if "salt" in name else 0.4),
+        "align_loss": None,
+    }
 
 
 @pytest.mark.parametrize("preset", ["fast", "paper"])
@@ -52,7 +48,7 @@ def test_fixed_lambda_without_baselines_runs_only_the_reported_tokenizers(tmp_pa
                                             "mutual_information_bits": 3.0}))  # fmt: skip
 
     monkeypatch.setattr(bench, "parallel", fake_parallel)
-    monkeypatch.setattr(bench, "read_run", lambda plan, name: _fake_row(name))
+    monkeypatch.setattr(bench, "read_run", lambda plan, name: _fake_row(bench, name))
     results = bench.main.__wrapped__(cfg)
 
     probes = "probes" if preset == "fast" else "probes_paper"
