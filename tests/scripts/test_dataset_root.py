@@ -20,6 +20,17 @@ def _run(monkeypatch, module_name: str, func: str, args: list[str]):
     return getattr(module, func)()
 
 
+def _error_lines(monkeypatch, capsys, module_name: str, args: list[str]) -> list[str]:
+    """Run the console entry ``main`` (no LEROBOT_SALT_TRACEBACK): it exits 1; its stderr lines, no traceback."""
+    monkeypatch.delenv("LEROBOT_SALT_TRACEBACK", raising=False)
+    with pytest.raises(SystemExit) as exit_info:
+        _run(monkeypatch, module_name, "main", args)
+    assert exit_info.value.code == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert not any("Traceback" in line for line in err)
+    return err
+
+
 @pytest.mark.parametrize(
     ("module_name", "func", "args"),
     [
@@ -59,8 +70,6 @@ def test_check_dataset_dir_accepts_folders_and_none_and_rejects_a_file(tmp_path)
 @pytest.mark.parametrize("module_name", ["train_tokenizer", "probe", "report", "label_verbs", "build_lm"])
 def test_console_entry_prints_one_line_and_exits_1(tmp_path, monkeypatch, capsys, module_name):
     """The console entry (``main``) turns a bad path into one ``error:`` line, no traceback, exit status 1."""
-    import importlib
-
     root = tmp_path / "typo"
     flag = "--root" if module_name in ("label_verbs", "build_lm") else "--dataset.root"
     args = [f"{flag}={root}", f"--output_dir={tmp_path / 'out'}"][: 1 if module_name == "label_verbs" else 2]
@@ -68,17 +77,11 @@ def test_console_entry_prints_one_line_and_exits_1(tmp_path, monkeypatch, capsys
         args += ["--dataset.repo_id=local/x", "--tokenizer.type=bin"]
     if module_name == "probe":
         args += ["--mode=continuous"]
-    monkeypatch.delenv("LEROBOT_SALT_TRACEBACK", raising=False)
-    monkeypatch.setattr(sys, "argv", [module_name, *args])
-    with pytest.raises(SystemExit) as exit_info:
-        importlib.import_module(f"lerobot_salt.scripts.{module_name}").main()
-    assert exit_info.value.code == 1
-    err = capsys.readouterr().err.strip().splitlines()
+    err = _error_lines(monkeypatch, capsys, module_name, args)
     assert err[-1].startswith(f"error: no such dataset directory: {root} ")
-    assert not any("Traceback" in line for line in err)
     monkeypatch.setenv("LEROBOT_SALT_TRACEBACK", "1")
     with pytest.raises(FileNotFoundError, match="no such dataset directory"):
-        importlib.import_module(f"lerobot_salt.scripts.{module_name}").main()
+        _run(monkeypatch, module_name, "main", args)
 
 
 @pytest.mark.parametrize(
@@ -96,8 +99,6 @@ def test_a_mistyped_tokenizer_path_is_one_no_such_directory_line(
     tmp_path, monkeypatch, capsys, module_name, flag, typo
 ):
     """Not a Hub repo-id validation error, no Hub call, before any data is read, nothing created."""
-    import importlib
-
     from lerobot_salt.tokenizers import base
 
     def no_hub(*args, **kwargs):
@@ -111,20 +112,13 @@ def test_a_mistyped_tokenizer_path_is_one_no_such_directory_line(
     tok = typo.format(tmp=tmp_path)
     out = tmp_path / "out"
     args = ["--dataset.root=dataset", flag.format(tok=tok, tmp=tmp_path), f"--output_dir={out}"]
-    monkeypatch.delenv("LEROBOT_SALT_TRACEBACK", raising=False)
-    monkeypatch.setattr(sys, "argv", [module_name, *args])
-    with pytest.raises(SystemExit) as exit_info:
-        importlib.import_module(f"lerobot_salt.scripts.{module_name}").main()
-    assert exit_info.value.code == 1
-    err = capsys.readouterr().err.strip().splitlines()
+    err = _error_lines(monkeypatch, capsys, module_name, args)
     assert err[-1].startswith(f"error: no such directory: {tok} ({(tmp_path / tok).resolve()})")
-    assert not any("Traceback" in line or "HFValidationError" in line or "Repo id" in line for line in err)
+    assert not any("HFValidationError" in line or "Repo id" in line for line in err)
     assert not out.exists() and not (tmp_path / "outputs" / "tok" / "vqvae" / "tokenizr").exists()
 
 
 def test_a_tokenizer_file_is_one_line_too(tmp_path, monkeypatch, capsys):
-    from lerobot_salt.scripts import probe
-
     (tmp_path / "model.safetensors").write_bytes(b"")
     args = [
         "--dataset.root=.",
@@ -132,10 +126,7 @@ def test_a_tokenizer_file_is_one_line_too(tmp_path, monkeypatch, capsys):
         f"--output_dir={tmp_path / 'o'}",
     ]
     monkeypatch.chdir(tmp_path)
-    monkeypatch.setattr(sys, "argv", ["probe", *args])
-    with pytest.raises(SystemExit):
-        probe.main()
-    err = capsys.readouterr().err.strip().splitlines()
+    err = _error_lines(monkeypatch, capsys, "probe", args)
     assert err[-1] == (
         f"error: {tmp_path / 'model.safetensors'} is a file; pass the directory save_pretrained wrote "
         "(tokenizer_config.json inside)"
