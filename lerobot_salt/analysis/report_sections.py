@@ -492,15 +492,21 @@ def _lookup_json(look: dict[str, Any]) -> dict[str, Any]:
 # ================================================================================================ signatures
 def plot_signatures(d: np.ndarray, classes: list[str], path: Path) -> str:
     """The verb x feature grid of Cohen's d (clipped to +-3), features grouped by family."""
-    from lerobot_salt.analysis.report_signatures import FEATURE_NAMES
+    from lerobot_salt.analysis.report_signatures import FEATURE_NAMES, FEATURES
 
     plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(2 + 0.32 * len(FEATURE_NAMES), 1.2 + 0.3 * len(classes)))
+    fig, ax = plt.subplots(figsize=(2 + 0.26 * len(FEATURE_NAMES), 1.6 + 0.3 * len(classes)))
     im = ax.imshow(np.clip(np.nan_to_num(d), -3, 3), cmap="RdBu_r", vmin=-3, vmax=3, aspect="auto")
     ax.set_xticks(range(len(FEATURE_NAMES)), FEATURE_NAMES, rotation=70, ha="right", fontsize=7)
     ax.set_yticks(range(len(classes)), classes, fontsize=7)
+    families = [f for f, _ in FEATURES]
+    starts = [i for i, f in enumerate(families) if i == 0 or f != families[i - 1]] + [len(families)]
+    for lo, hi in zip(starts[:-1], starts[1:], strict=True):  # the families: separators and names on top
+        if lo:
+            ax.axvline(lo - 0.5, color="black", linewidth=0.8)
+        ax.text((lo + hi - 1) / 2, -0.6, families[lo], ha="center", va="bottom", fontsize=7)
     fig.colorbar(im, ax=ax, shrink=0.8, label="Cohen's d (verb vs rest)")
-    ax.set_title("Motion signatures", fontsize=10)
+    ax.set_title("Motion signatures", fontsize=10, pad=14)
     return _save(fig, path)
 
 
@@ -524,11 +530,15 @@ def section_signatures(data: ReportData, options: ReportOptions, figures: Path) 
             f"dataset's actions have dimension {d_dim}"
         )
     y = len(data.classes)
-    d = cohens_d_one_vs_rest(feature_matrix([ep.actions for ep in data.episodes]), data.labels, y)
+    ids = [ep.index for ep in data.episodes]
+    d = cohens_d_one_vs_rest(
+        feature_matrix([ep.actions for ep in data.episodes], episode_ids=ids), data.labels, y
+    )
     top = top_features(d)
     recon = {}
     for name, tok in tqdm(data.tokenizers.items(), desc="signatures of reconstructions", unit="tok"):
-        dr = cohens_d_one_vs_rest(feature_matrix(episode_reconstructions(tok, data.episodes)), data.labels, y)
+        rec = episode_reconstructions(tok, data.episodes)
+        dr = cohens_d_one_vs_rest(feature_matrix(rec, episode_ids=ids), data.labels, y)
         ok = np.isfinite(d) & np.isfinite(dr)
         r = float(pearsonr(d[ok], dr[ok]).statistic) if ok.sum() > 2 else None
         kept = [len(set(t) & set(tr)) for t, tr in zip(top, top_features(dr), strict=True)]

@@ -427,7 +427,7 @@ def test_rate_distortion_mi_matches_the_summary_reference(report_inputs, tmp_pat
 
 # ================================================================================================ signatures
 def test_motion_features_of_a_hand_built_episode():
-    from lerobot_salt.analysis.report_signatures import FEATURE_NAMES, motion_features
+    from lerobot_salt.analysis.report_signatures import FEATURE_NAMES, FIRST_FEATURE_NAMES, motion_features
 
     a = np.zeros((4, 7))
     a[:, :3] = [[1, 0, 0], [1, 0, 0], [0, 0, 1], [0, 0, -1]]
@@ -443,7 +443,7 @@ def test_motion_features_of_a_hand_built_episode():
         "heading_sin": 0, "vertical_share": 0, "duration": 4, "pause_fraction": 0, "mean_abs_jerk": 3,
         "active_time_center": 0.5,
     }  # fmt: skip
-    assert set(expect) == set(FEATURE_NAMES)
+    assert set(expect) == set(FIRST_FEATURE_NAMES)  # the first set's 28 (the others: test_report_signatures)
     for k, v in expect.items():
         assert f[k] == pytest.approx(v, abs=1e-6), k
 
