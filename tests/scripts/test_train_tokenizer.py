@@ -3,7 +3,6 @@ import math
 import os
 import shutil
 import stat
-import sys
 from pathlib import Path
 
 import draccus
@@ -12,7 +11,6 @@ import torch
 from safetensors.torch import load_file
 from torch import nn
 
-from lerobot_salt.scripts import train_tokenizer
 from lerobot_salt.tokenizers import base as tokenizer_base
 from lerobot_salt.tokenizers import training
 from lerobot_salt.tokenizers.base import ActionTokenizer
@@ -23,28 +21,9 @@ from lerobot_salt.tokenizers.training import (
     run,
 )
 from lerobot_salt.tokenizers.vqvae import ReconstructionObjective, VQVAEConfig, VQVAETokenizer
-from tests.tokenizers.conftest import build_action_dataset
+from tests.scripts.conftest import cli, tiny_vq_flags
 
 REPO = Path(__file__).resolve().parents[2]
-TINY_VQ = [
-    "--tokenizer.type=vqvae",
-    "--tokenizer.latent_dim=16",
-    "--tokenizer.encoder_hidden=[32]",
-    "--tokenizer.num_quantizers=3",
-    "--tokenizer.codebook_size=16",
-]
-
-
-@pytest.fixture(scope="module")
-def dataset_root(tmp_path_factory):
-    root = tmp_path_factory.mktemp("cli") / "dataset"
-    build_action_dataset(root, n_episodes=20, seed=3)
-    return root
-
-
-def cli(monkeypatch, *args):
-    monkeypatch.setattr(sys, "argv", ["lerobot-salt-train-tokenizer", *args])
-    return train_tokenizer.train_tokenizer()
 
 
 def tiny_cfg(root, out, steps, **kw) -> TrainTokenizerConfig:
@@ -83,16 +62,7 @@ def test_cli_trains_a_vqvae_and_writes_every_artifact(dataset_root, tmp_path, mo
     out = tmp_path / "vq"
     final = cli(
         monkeypatch,
-        "--dataset.repo_id=local/bridge_like",
-        f"--dataset.root={dataset_root}",
-        *TINY_VQ,
-        "--steps=6",
-        "--batch_size=4",
-        "--log_freq=2",
-        "--eval_freq=3",
-        "--save_freq=3",
-        "--collapse_perplexity=1000",
-        f"--output_dir={out}",
+        *tiny_vq_flags(dataset_root, out, steps=6, save_freq=3, extra=("--collapse_perplexity=1000",)),
     )
     tok = ActionTokenizer.from_pretrained(out / "tokenizer")
     assert isinstance(tok, VQVAETokenizer) and tok.config.latent_dim == 16

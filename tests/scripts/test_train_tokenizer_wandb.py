@@ -6,15 +6,7 @@ from pathlib import Path
 import pytest
 
 from lerobot_salt.tokenizers import training
-from tests.scripts.test_train_tokenizer import TINY_VQ, cli
-from tests.tokenizers.conftest import build_action_dataset
-
-
-@pytest.fixture(scope="module")
-def dataset_root(tmp_path_factory):
-    root = tmp_path_factory.mktemp("wandb_cli") / "dataset"
-    build_action_dataset(root, n_episodes=20, seed=3)
-    return root
+from tests.scripts.conftest import cli, tiny_vq_flags
 
 
 @pytest.fixture
@@ -55,20 +47,8 @@ def read_offline_run(run_file: Path) -> dict:
 
 def test_wandb_offline_run_holds_the_logged_metrics(dataset_root, tmp_path, monkeypatch, offline_wandb):
     out = tmp_path / "vq"
-    final = cli(
-        monkeypatch,
-        "--dataset.repo_id=local/bridge_like",
-        f"--dataset.root={dataset_root}",
-        *TINY_VQ,
-        "--steps=6",
-        "--batch_size=4",
-        "--log_freq=2",
-        "--eval_freq=3",
-        "--save_freq=6",
-        "--wandb.enable=true",
-        "--wandb.project=salt-tests",
-        f"--output_dir={out}",
-    )
+    wandb = ("--wandb.enable=true", "--wandb.project=salt-tests")
+    final = cli(monkeypatch, *tiny_vq_flags(dataset_root, out, steps=6, save_freq=6, extra=wandb))
     # lerobot-train's layout: the run lives in <output_dir>/wandb, one offline run.
     (run_file,) = (out / "wandb").glob("offline-run-*/run-*.wandb")
     logged = read_offline_run(run_file)
@@ -112,21 +92,7 @@ def test_wandb_offline_run_holds_the_logged_metrics(dataset_root, tmp_path, monk
     assert saved["wandb"]["run_id"] == run.run_id
 
     # --resume=true continues that W&B run (found under output_dir/wandb) in a second offline segment.
-    cli(
-        monkeypatch,
-        "--dataset.repo_id=local/bridge_like",
-        f"--dataset.root={dataset_root}",
-        *TINY_VQ,
-        "--steps=8",
-        "--batch_size=4",
-        "--log_freq=2",
-        "--eval_freq=3",
-        "--save_freq=6",
-        "--resume=true",
-        "--wandb.enable=true",
-        "--wandb.project=salt-tests",
-        f"--output_dir={out}",
-    )
+    cli(monkeypatch, *tiny_vq_flags(dataset_root, out, steps=8, save_freq=6, extra=("--resume=true", *wandb)))
     runs = sorted((out / "wandb").glob("offline-run-*/run-*.wandb"))
     assert len(runs) == 2 and {p.name for p in runs} == {run_file.name}  # the same run id
     resumed = read_offline_run(next(p for p in runs if p != run_file))
