@@ -17,6 +17,16 @@ from lerobot_salt.policies.salt_minivla.configuration_salt_minivla import SaltMi
 from tests.policies.conftest import fixed_batch, make_tiny_policy, policy_config
 
 
+def reload_and_compare_ids(policy: SaltMinivlaPolicy, batch: dict, path) -> SaltMinivlaPolicy:
+    """Save ``policy`` (put in eval mode) to ``path`` and reload it; the copy decodes the same ids on ``batch``."""
+    policy.eval()
+    ids, _ = policy.generate_action_ids(batch)
+    policy.save_pretrained(path)
+    loaded = SaltMinivlaPolicy.from_pretrained(path)
+    assert torch.equal(loaded.generate_action_ids(batch)[0], ids)
+    return loaded
+
+
 def test_spatial_softmax_returns_the_peak_cells_centre_in_minus_one_to_one():
     ssm = SpatialSoftmax(channels=3, keypoints=2)
     with torch.no_grad():  # keypoint 0 scores channel 0, keypoint 1 channel 2; sharp softmax
@@ -99,16 +109,12 @@ def test_policy_with_keypoints_trains_and_reloads(
     loss.backward()
     grad = policy.model.vision.spatial_softmax[0].score.weight.grad
     assert grad is not None and float(grad.abs().sum()) > 0  # the keypoint scores are trained
-    policy.eval()
-    ids, _ = policy.generate_action_ids(batch)
-    policy.save_pretrained(tmp_path / "ckpt")
-    loaded = SaltMinivlaPolicy.from_pretrained(tmp_path / "ckpt")
+    loaded = reload_and_compare_ids(policy, batch, tmp_path / "ckpt")
     assert loaded.config.vision_keypoints == 8
     torch.testing.assert_close(
         loaded.model.vision.spatial_softmax[1].score.weight,
         policy.model.vision.spatial_softmax[1].score.weight,
     )
-    assert torch.equal(loaded.generate_action_ids(batch)[0], ids)
 
 
 def test_aux_action_head_adds_a_weighted_l1_and_trains_the_vision_path(
@@ -138,15 +144,11 @@ def test_aux_action_head_adds_a_weighted_l1_and_trains_the_vision_path(
     policy.aux_action_l1(batch, out.aux_input).backward()
     assert float(policy.model.vision.spatial_softmax[0].score.weight.grad.abs().sum()) > 0
     # Decoding ignores the head; the head is saved and reloaded.
-    policy.eval()
-    ids, _ = policy.generate_action_ids(batch)
-    policy.save_pretrained(tmp_path / "ckpt")
-    loaded = SaltMinivlaPolicy.from_pretrained(tmp_path / "ckpt")
+    loaded = reload_and_compare_ids(policy, batch, tmp_path / "ckpt")
     assert loaded.config.aux_action_weight == 0.5
     torch.testing.assert_close(
         loaded.model.aux_action_head.mlp[0].weight, policy.model.aux_action_head.mlp[0].weight
     )
-    assert torch.equal(loaded.generate_action_ids(batch)[0], ids)
 
 
 def test_without_aux_weight_there_is_no_head_and_the_loss_is_the_cross_entropy(tiny_policies):
@@ -222,7 +224,4 @@ def test_action_head_skip_starts_as_the_plain_policy_and_decodes_consistently(
     assert torch.equal(torch.where(mask, logits.argmax(-1), 0), ids)
     out = skip.model.teacher_forced(batch, ids, mask)
     assert out.aux_input.shape == (4, 3 * prefix.shape[-1])  # the aux head reads the skip features too
-    skip.save_pretrained(tmp_path / "ckpt")
-    loaded = SaltMinivlaPolicy.from_pretrained(tmp_path / "ckpt")
-    assert loaded.config.action_head_skip
-    assert torch.equal(loaded.generate_action_ids(batch)[0], ids)
+    assert reload_and_compare_ids(skip, batch, tmp_path / "ckpt").config.action_head_skip
