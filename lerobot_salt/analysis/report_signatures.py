@@ -75,11 +75,10 @@ def _reversals(v: np.ndarray) -> np.ndarray:
     """(T, k) -> (k,) sign changes per column between its consecutive steps above 10% of its largest |step|."""
     mag = np.abs(v)
     sig = np.where(mag > 0.1 * mag.max(0), np.sign(v), 0.0)  # 0 for a small step (and an all-zero column)
-    out = np.zeros(v.shape[1])
-    for j in range(v.shape[1]):
-        s = sig[:, j][sig[:, j] != 0]
-        out[j] = np.count_nonzero(s[1:] != s[:-1])
-    return out
+    # the sign of the last significant step at or before t (0 before the first one), per column
+    last = np.maximum.accumulate(np.where(sig != 0, np.arange(len(v))[:, None], 0), axis=0)
+    held = np.take_along_axis(sig, last, axis=0)
+    return ((sig[1:] != 0) & (held[:-1] != 0) & (sig[1:] != held[:-1])).sum(0).astype(np.float64)
 
 
 def _runs(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -90,11 +89,11 @@ def _runs(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def motion_features(actions: np.ndarray, gripper_dim: int = 6) -> np.ndarray:
     """The :data:`FEATURES` vector (F,) of one episode's raw actions (T, 7); ``actions[:, :3]`` xyz deltas."""
-    from scipy.signal import find_peaks
+    return feature_matrix([actions], gripper_dim)[0]
 
-    a = np.asarray(actions, dtype=np.float64)
-    if a.ndim != 2 or len(a) == 0:
-        raise ValueError(f"motion features need actions of shape (T >= 1, 7); got shape {a.shape}")
+
+def _episode_features(a: np.ndarray, gripper_dim: int) -> tuple[dict[str, float], np.ndarray]:
+    """One episode's features but ``linearity`` / ``out_of_plane``, and its positions' covariance (3, 3)."""
     t = len(a)
     xyz, rot, grip = a[:, :3], a[:, 3:6], a[:, gripper_dim]
     net = xyz.sum(0)
@@ -109,12 +108,13 @@ def motion_features(actions: np.ndarray, gripper_dim: int = 6) -> np.ndarray:
     active = speed > 0.1 * speed.max() if speed.max() > 0 else np.zeros(t, dtype=bool)
     steps = np.arange(t) / max(t - 1, 1)
     jerk = np.diff(xyz, n=2, axis=0)
+    rot_path = np.linalg.norm(rot, axis=1).sum()
     first = [
         net[0], net[1], net[2], net_dist,
         path, net_dist / (path + EPS),
         speed.mean(), speed.max(), peak / max(t - 1, 1), speed.std() / (speed.mean() + EPS),
         height.max(), height.min(), height.max() - height.min(),
-        rot[:, 0].sum(), rot[:, 1].sum(), rot[:, 2].sum(), np.linalg.norm(rot, axis=1).sum(),
+        rot[:, 0].sum(), rot[:, 1].sum(), rot[:, 2].sum(), rot_path,
         closed.mean(), np.count_nonzero(np.diff(closed.astype(int))), closes[0] / max(t - 1, 1) if len(closes) else 1.0,
         float(not closed[-1]),
         net[0] / (horizontal + EPS), net[1] / (horizontal + EPS), abs(net[2]) / (net_dist + EPS),
@@ -140,15 +140,15 @@ def motion_features(actions: np.ndarray, gripper_dim: int = 6) -> np.ndarray:
         f["mean_turn_angle"] = float(np.arccos(cos).mean())
     else:
         f["mean_turn_angle"] = 0.0
-    lam = np.linalg.eigvalsh(np.cov(pos.T, bias=True))  # ascending
-    spread = float(lam.sum())
-    f["linearity"] = float(lam[2] / spread) if spread > 0 else 0.0
-    f["out_of_plane"] = float(max(lam[0], 0.0) / spread) if spread > 0 else 0.0
+    centred = pos - pos.mean(0)
+    cov = centred.T @ centred / len(pos)  # the eigenvalues: feature_matrix, for all episodes at once
     # speed
     top = float(speed.max())
     f["peak_to_mean"] = top / (speed.mean() + EPS)
-    f["speed_peaks"] = (
-        float(len(find_peaks(np.concatenate([[0.0], speed, [0.0]]), height=0.5 * top)[0])) if top > 0 else 0.0
+    level = speed[np.concatenate([[True], speed[1:] != speed[:-1]])]  # a plateau as one value
+    padded = np.concatenate([[0.0], level, [0.0]])
+    f["speed_peaks"] = float(
+        np.count_nonzero((level > padded[:-2]) & (level > padded[2:]) & (level >= 0.5 * top))
     )
     f["mean_abs_accel"] = float(np.abs(np.diff(speed)).mean()) if t > 1 else 0.0
     f["time_to_half_peak"] = int(np.argmax(speed >= 0.5 * top)) / max(t - 1, 1) if top > 0 else 1.0
@@ -161,7 +161,7 @@ def motion_features(actions: np.ndarray, gripper_dim: int = 6) -> np.ndarray:
     f["ascent_after_bottom"] = float(height[-1] - height.min())
     # rotation
     f["path_roll"], f["path_pitch"], f["path_yaw"] = np.abs(rot).sum(0)
-    f["rotation_straightness"] = float(np.linalg.norm(rot.sum(0)) / (np.linalg.norm(rot, axis=1).sum() + EPS))
+    f["rotation_straightness"] = float(np.linalg.norm(rot.sum(0)) / (rot_path + EPS))
     f["yaw_reversals"] = yaw_rev
     # gripper
     reopen = np.flatnonzero(~closed[closes[0] :]) + closes[0] if len(closes) else np.zeros(0, dtype=int)
@@ -182,7 +182,7 @@ def motion_features(actions: np.ndarray, gripper_dim: int = 6) -> np.ndarray:
     f["motion_end"] = on[-1] / max(t - 1, 1) if len(on) else 0.0
     starts, ends = _runs(~active)
     f["pause_count"] = float(np.count_nonzero((starts > 0) & (ends < t)))
-    return np.array([f[name] for name in FEATURE_NAMES], dtype=np.float64)
+    return f, cov
 
 
 def feature_matrix(
@@ -190,18 +190,29 @@ def feature_matrix(
 ) -> np.ndarray:
     """(E, F) features of each episode's raw actions; ``episode_ids`` name the episodes in an error."""
     ids = list(range(len(episodes))) if episode_ids is None else list(episode_ids)
-    rows = []
+    rows, covs = [], []
     for ep, actions in zip(ids, episodes, strict=True):
         a = np.asarray(actions, dtype=np.float64)
         if a.ndim != 2 or len(a) == 0 or a.shape[1] <= max(gripper_dim, 5):
             raise ValueError(
                 f"episode {ep}: motion features need actions of shape (T >= 1, 7), got {a.shape}"
             )
-        bad = np.argwhere(~np.isfinite(a))
-        if len(bad):
-            raise ValueError(f"episode {ep}, frame {bad[0, 0]}: action[{bad[0, 1]}] is {a[tuple(bad[0])]}")
-        rows.append(motion_features(a, gripper_dim))
-    return np.stack(rows)
+        if not np.isfinite(a).all():
+            bad = np.argwhere(~np.isfinite(a))[0]
+            raise ValueError(f"episode {ep}, frame {bad[0]}: action[{bad[1]}] is {a[tuple(bad)]}")
+        f, cov = _episode_features(a, gripper_dim)
+        rows.append([f.get(name, 0.0) for name in FEATURE_NAMES])
+        covs.append(cov)
+    out = np.array(rows, dtype=np.float64).reshape(len(rows), len(FEATURE_NAMES))
+    if rows:  # the positions' principal variances l3 <= l2 <= l1, one batched call
+        lam = np.linalg.eigvalsh(np.stack(covs))
+        spread = lam.sum(1)
+        safe = np.where(spread > 0, spread, 1.0)
+        out[:, FEATURE_NAMES.index("linearity")] = np.where(spread > 0, lam[:, 2] / safe, 0.0)
+        out[:, FEATURE_NAMES.index("out_of_plane")] = np.where(
+            spread > 0, np.maximum(lam[:, 0], 0.0) / safe, 0.0
+        )
+    return out
 
 
 def cohens_d_one_vs_rest(features: np.ndarray, labels: np.ndarray, num_classes: int) -> np.ndarray:

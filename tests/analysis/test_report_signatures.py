@@ -135,6 +135,25 @@ def test_gripper_timing_of_a_pick_and_lift():
                 "closed_dz": 0.02})  # fmt: skip
 
 
+@pytest.mark.parametrize(
+    ("speeds", "peaks"),
+    [([2, 2, 3], 1), ([1, 2, 2, 1], 1), ([3, 3, 3], 1), ([1, 3, 1, 3, 1], 2), ([1, 3, 2.5, 3, 1], 2),
+     ([4, 1, 1, 4], 2), ([4, 1.5, 1.9, 1.6, 4], 2), ([4, 2.1, 2.5, 2.2, 4], 3)],
+)  # fmt: skip
+def test_speed_peaks_count_a_plateau_once_and_only_peaks_of_half_the_top(speeds, peaks):
+    # steps along x: speed = the step length; a peak counts from 0.5 x the top speed (here 2 of 4)
+    xyz = np.zeros((len(speeds), 3))
+    xyz[:, 0] = speeds
+    assert _features(_episode(xyz))["speed_peaks"] == peaks
+
+
+def test_reversals_skip_small_steps_between_significant_ones():
+    # x steps +1, -0.05 (under 10% of 1: skipped), +1, -1, 0, -1, +0.5 -> signs + + - - + -> 2 reversals
+    x = np.array([1, -0.05, 1, -1, 0, -1, 0.5])
+    f = _features(_episode(np.column_stack([x, 0 * x, -x])))
+    assert (f["reversals_x"], f["reversals_z"], f["reversals_y"]) == (2, 2, 0)
+
+
 @pytest.mark.parametrize("gripper", [0.0, 1.0, 0.3])
 def test_edge_cases_have_their_documented_values(gripper):
     one = _features(_episode([[0.01, 0, 0]], gripper=gripper))
