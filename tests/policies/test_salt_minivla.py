@@ -479,6 +479,22 @@ def test_save_load_is_strict_and_identical(tiny_policies, tmp_path):
         SaltMinivlaPolicy.from_pretrained(tmp_path / "ckpt")
 
 
+def reload_and_compare_actions(ckpt, policy, pre, post, ds):
+    """``(policy, pre, post)`` reloaded from ``ckpt``: their actions on a fixed batch are the originals, bit for bit."""
+    from lerobot_salt.policies.salt_minivla import load_salt_minivla_processors
+
+    loaded = SaltMinivlaPolicy.from_pretrained(ckpt)
+    pre2, post2 = load_salt_minivla_processors(ckpt, device="cpu")
+    raw = fixed_batch(ds)
+    torch.testing.assert_close(
+        post2(loaded.predict_action_chunk(pre2(raw))),
+        post(policy.predict_action_chunk(pre(raw))),
+        rtol=0,
+        atol=0,
+    )
+    return loaded, pre2, post2
+
+
 def test_checkpoint_from_before_the_policy_network_split_loads_identically(tiny_policies, tmp_path):
     """A checkpoint of the pre-split layout (network keys at the top level: ``lm.*``, ``vision.*``, ...; a
     preprocessor with a ``salt_action_tokenizer`` step) loads with identical actions and loss."""
@@ -486,7 +502,6 @@ def test_checkpoint_from_before_the_policy_network_split_loads_identically(tiny_
 
     from safetensors.torch import load_file, save_file
 
-    from lerobot_salt.policies.salt_minivla import load_salt_minivla_processors
     from lerobot_salt.tokenizers.processor import SaltActionTokenizerProcessorStep
 
     policy, pre, post, ds = tiny_policies("fast")
@@ -509,15 +524,8 @@ def test_checkpoint_from_before_the_policy_network_split_loads_identically(tiny_
     save_file(legacy, ckpt / "model.safetensors", metadata={"format": "pt"})
     steps = [s["registry_name"] for s in json.loads((ckpt / "policy_preprocessor.json").read_text())["steps"]]
     assert "salt_action_tokenizer" in steps
-    loaded = SaltMinivlaPolicy.from_pretrained(ckpt)
-    pre2, post2 = load_salt_minivla_processors(ckpt, device="cpu")
+    loaded, pre2, post2 = reload_and_compare_actions(ckpt, policy, pre, post, ds)
     raw = fixed_batch(ds)
-    torch.testing.assert_close(
-        post2(loaded.predict_action_chunk(pre2(raw))),
-        post(policy.predict_action_chunk(pre(raw))),
-        rtol=0,
-        atol=0,
-    )
     loaded.train(), policy.train()
     assert float(loaded.forward(pre2(raw))[0].detach()) == float(policy.forward(pre(raw))[0].detach())
     policy.eval()
@@ -526,8 +534,6 @@ def test_checkpoint_from_before_the_policy_network_split_loads_identically(tiny_
 def test_saved_policy_needs_no_tokenizer_backbone_or_lm_directory(tiny_policies, tmp_path):
     """Point every source path of a saved policy nowhere: it still reloads and acts identically."""
     import json
-
-    from lerobot_salt.policies.salt_minivla import load_salt_minivla_processors
 
     policy, pre, post, ds = tiny_policies("vqvae")
     ckpt = tmp_path / "ckpt"
@@ -544,16 +550,7 @@ def test_saved_policy_needs_no_tokenizer_backbone_or_lm_directory(tiny_policies,
         if step.get("registry_name") == "salt_minivla_prompt":
             step["config"]["lm_tokenizer"] = "/gone/lm"
     (ckpt / "policy_preprocessor.json").write_text(json.dumps(spec))
-    loaded = SaltMinivlaPolicy.from_pretrained(ckpt)
-    pre2, post2 = load_salt_minivla_processors(ckpt, device="cpu")
-    batch = fixed_batch(ds)
-    torch.testing.assert_close(
-        post2(loaded.predict_action_chunk(pre2(batch))),
-        post(policy.predict_action_chunk(pre(batch))),
-        rtol=0,
-        atol=0,
-    )
-    validate_salt_minivla_processors(loaded, pre2, post2)
+    validate_salt_minivla_processors(*reload_and_compare_actions(ckpt, policy, pre, post, ds))
 
 
 def test_gradient_checkpointing_and_frozen_towers(policy_dataset, tokenizer_dirs, vision_dirs, tiny_lm_dir):
