@@ -142,6 +142,7 @@ def _episode_features(a: np.ndarray, gripper_dim: int) -> tuple[dict[str, float]
         f["mean_turn_angle"] = 0.0
     centred = pos - pos.mean(0)
     cov = centred.T @ centred / len(pos)  # the eigenvalues: feature_matrix, for all episodes at once
+    f["linearity"] = f["out_of_plane"] = 0.0  # filled in by feature_matrix
     # speed
     top = float(speed.max())
     f["peak_to_mean"] = top / (speed.mean() + EPS)
@@ -201,7 +202,7 @@ def feature_matrix(
             bad = np.argwhere(~np.isfinite(a))[0]
             raise ValueError(f"episode {ep}, frame {bad[0]}: action[{bad[1]}] is {a[tuple(bad)]}")
         f, cov = _episode_features(a, gripper_dim)
-        rows.append([f.get(name, 0.0) for name in FEATURE_NAMES])
+        rows.append([f[name] for name in FEATURE_NAMES])
         covs.append(cov)
     out = np.array(rows, dtype=np.float64).reshape(len(rows), len(FEATURE_NAMES))
     if rows:  # the positions' principal variances l3 <= l2 <= l1, one batched call
