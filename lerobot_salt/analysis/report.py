@@ -302,6 +302,10 @@ def section_options(name: str, options: ReportOptions) -> dict[str, Any]:
     if name == "motion_goal":
         opts.update(goal_model=options.goal_model, goal_model_sha256=_artifact_hash(options.goal_model),
                     goal_image_key=options.goal_image_key)  # fmt: skip
+    if name == "signatures":  # a saved section of another feature set is recomputed, not reused
+        from lerobot_salt.analysis.report_signatures import FEATURE_NAMES
+
+        opts.update(features=list(FEATURE_NAMES))
     if name in ("e_in", "summary") and options.policy is not None:
         opts.update(policy=options.policy, policy_sha256=_artifact_hash(options.policy),
                     e_in_components=options.e_in_components)  # fmt: skip

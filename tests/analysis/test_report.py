@@ -503,3 +503,16 @@ def test_cooccurrence_of_a_variable_length_tokenizer_counts_every_real_token(rep
     assert group["counts"].sum(1).tolist() == per_class
     assert len(res["prefixes"]) == 1
     assert res["prefixes"][0]["lookup"]["accuracy"] == group["lookup"]["accuracy"]
+
+
+def test_signatures_section_fingerprint_names_its_feature_set(monkeypatch):
+    """A finished signatures section of another feature set (e.g. the first 28) is recomputed, not reused."""
+    from lerobot_salt.analysis import report_signatures
+    from lerobot_salt.analysis.report import ReportOptions, section_options
+
+    options = ReportOptions()
+    now = section_options("signatures", options)
+    assert now["features"] == list(report_signatures.FEATURE_NAMES) and len(now["features"]) == 63
+    monkeypatch.setattr(report_signatures, "FEATURE_NAMES", report_signatures.FIRST_FEATURE_NAMES)
+    assert section_options("signatures", options) != now
+    assert "features" not in section_options("cooccurrence", options)
