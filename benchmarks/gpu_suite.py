@@ -29,7 +29,7 @@ yet (no GPU was available to the project when this was written).
 import json
 import logging
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import draccus
@@ -109,21 +109,10 @@ def markdown(result: dict) -> str:
 
 def run(cfg: GpuSuiteConfig) -> dict:
     """Run the chosen stages; write ``gpu_suite.json`` / ``.md`` and return the results."""
-    import lerobot_salt  # noqa: F401  (registers the policy, the steps and the tokenizers)
-
-    shapes = real_shapes.shapes_lib.get_shapes(cfg.shapes)
-    torch.set_num_threads(cfg.threads)
-    cfg.output_dir.mkdir(parents=True, exist_ok=True)
+    result, shapes = real_shapes.start_result(cfg)
     total = time.perf_counter()
-    result: dict = {"config": {**asdict(cfg), "output_dir": str(cfg.output_dir)}, "torch": torch.__version__}
-    result["config"]["salt_latent"] = shapes.lm["hidden_size"]
     result["device_name"] = torch.cuda.get_device_name() if cfg.device.startswith("cuda") else "cpu"
-    result["backbone_params"] = real_shapes.shapes_lib.parameter_counts(shapes)
-    start = time.perf_counter()
-    towers, lm = real_shapes.shapes_lib.build_backbones(
-        shapes, cfg.output_dir / f"backbones_{shapes.name}", cfg.seed
-    )
-    result["build_s"] = time.perf_counter() - start
+    towers, lm = real_shapes.build_backbones(cfg, shapes, result)
     result["stage_wall_s"] = {"build": result["build_s"]}
     result["policy"], result["salt"], result["simpler"] = [], None, None
     for stage in cfg.stages:

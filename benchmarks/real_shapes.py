@@ -190,8 +190,8 @@ def markdown(result: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def run(cfg: RealShapesConfig) -> dict:
-    """Build the backbones, run both stages, write ``real_shapes.json`` / ``.md`` and return the results."""
+def start_result(cfg: RealShapesConfig) -> tuple[dict, shapes_lib.Shapes]:
+    """Set the threads, make ``output_dir``; the result's first entries (the config, the torch version)."""
     import lerobot_salt  # noqa: F401  (registers the policy, the steps and the tokenizers)
 
     shapes = shapes_lib.get_shapes(cfg.shapes)
@@ -199,10 +199,22 @@ def run(cfg: RealShapesConfig) -> dict:
     cfg.output_dir.mkdir(parents=True, exist_ok=True)
     result: dict = {"config": {**asdict(cfg), "output_dir": str(cfg.output_dir)}, "torch": torch.__version__}
     result["config"]["salt_latent"] = shapes.lm["hidden_size"]
+    return result, shapes
+
+
+def build_backbones(cfg: RealShapesConfig, shapes: shapes_lib.Shapes, result: dict) -> tuple[list[str], str]:
+    """The random-weight towers and LM (reused when saved); their parameter counts and build time go in result."""
     result["backbone_params"] = shapes_lib.parameter_counts(shapes)
     start = time.perf_counter()
     towers, lm = shapes_lib.build_backbones(shapes, cfg.output_dir / f"backbones_{shapes.name}", cfg.seed)
     result["build_s"] = time.perf_counter() - start
+    return towers, lm
+
+
+def run(cfg: RealShapesConfig) -> dict:
+    """Build the backbones, run both stages, write ``real_shapes.json`` / ``.md`` and return the results."""
+    result, shapes = start_result(cfg)
+    towers, lm = build_backbones(cfg, shapes, result)
     result["policy"] = policy_stage(cfg, towers, lm) if cfg.tokenizers else []
     result["salt"] = salt_stage(cfg, lm) if cfg.salt_steps > 0 else None
     result["peak_rss_mb"] = peak_rss_mb()
