@@ -276,6 +276,24 @@ def _qkv(part: int):
     return lambda x: x.chunk(3, dim=0)[part]
 
 
+def _block_keys(
+    ours: str, theirs: str, qkv: list[str], renamed: dict[str, str]
+) -> dict[str, tuple[tuple[str, ...], Any]]:
+    """One timm ViT block (``theirs``, e.g. ``blocks.3.``) -> a transformers encoder layer (``ours``).
+
+    timm's fused ``attn.qkv`` splits into the ``qkv`` modules (query, key, value); the norms and the
+    attention output take the ``renamed`` names (ours -> timm's); the MLP keeps timm's ``mlp.fc1`` / ``mlp.fc2``.
+    """
+    keys = {}
+    for j, name in enumerate(qkv):
+        for p in ("weight", "bias"):
+            keys[f"{ours}{name}.{p}"] = ((f"{theirs}attn.qkv.{p}",), _qkv(j))
+    for a, b in {**renamed, "mlp.fc1": "mlp.fc1", "mlp.fc2": "mlp.fc2"}.items():
+        for p in ("weight", "bias"):
+            keys[f"{ours}{a}.{p}"] = ((f"{theirs}{b}.{p}",), _same)
+    return keys
+
+
 def _dinov2_keys(layers: int) -> dict[str, tuple[tuple[str, ...], Any]]:
     """Map each ``Dinov2WithRegistersModel`` key -> (timm keys, conversion)."""
     keys = {
@@ -294,15 +312,12 @@ def _dinov2_keys(layers: int) -> dict[str, tuple[tuple[str, ...], Any]]:
     }
     for i in range(layers):
         ours, theirs = f"encoder.layer.{i}.", f"blocks.{i}."
-        for j, name in enumerate(("query", "key", "value")):
-            for p in ("weight", "bias"):
-                keys[f"{ours}attention.attention.{name}.{p}"] = ((f"{theirs}attn.qkv.{p}",), _qkv(j))
-        for a, b in [
-            ("norm1", "norm1"), ("norm2", "norm2"), ("attention.output.dense", "attn.proj"),
-            ("mlp.fc1", "mlp.fc1"), ("mlp.fc2", "mlp.fc2"),
-        ]:  # fmt: skip
-            for p in ("weight", "bias"):
-                keys[f"{ours}{a}.{p}"] = ((f"{theirs}{b}.{p}",), _same)
+        keys.update(
+            _block_keys(
+                ours, theirs, [f"attention.attention.{n}" for n in ("query", "key", "value")],
+                {"norm1": "norm1", "norm2": "norm2", "attention.output.dense": "attn.proj"},
+            )
+        )  # fmt: skip
         keys[f"{ours}layer_scale1.lambda1"] = ((f"{theirs}ls1.gamma",), _same)
         keys[f"{ours}layer_scale2.lambda1"] = ((f"{theirs}ls2.gamma",), _same)
     return keys
@@ -340,15 +355,12 @@ def _siglip_keys(layers: int, head: bool) -> dict[str, tuple[tuple[str, ...], An
                 keys[f"{h}{ours}.{p}"] = ((f"{a}{theirs}.{p}",), _same)
     for i in range(layers):
         ours, theirs = f"{v}encoder.layers.{i}.", f"blocks.{i}."
-        for j, name in enumerate(("q_proj", "k_proj", "v_proj")):
-            for p in ("weight", "bias"):
-                keys[f"{ours}self_attn.{name}.{p}"] = ((f"{theirs}attn.qkv.{p}",), _qkv(j))
-        for a, b in [
-            ("layer_norm1", "norm1"), ("layer_norm2", "norm2"), ("self_attn.out_proj", "attn.proj"),
-            ("mlp.fc1", "mlp.fc1"), ("mlp.fc2", "mlp.fc2"),
-        ]:  # fmt: skip
-            for p in ("weight", "bias"):
-                keys[f"{ours}{a}.{p}"] = ((f"{theirs}{b}.{p}",), _same)
+        keys.update(
+            _block_keys(
+                ours, theirs, [f"self_attn.{n}" for n in ("q_proj", "k_proj", "v_proj")],
+                {"layer_norm1": "norm1", "layer_norm2": "norm2", "self_attn.out_proj": "attn.proj"},
+            )
+        )  # fmt: skip
     return keys
 
 
