@@ -276,6 +276,17 @@ def _qkv(part: int):
     return lambda x: x.chunk(3, dim=0)[part]
 
 
+# A block's query / key / value modules and its renamed modules (ours -> timm's), per transformers model.
+_DINOV2_BLOCK = (
+    ["attention.attention.query", "attention.attention.key", "attention.attention.value"],
+    {"norm1": "norm1", "norm2": "norm2", "attention.output.dense": "attn.proj"},
+)
+_SIGLIP_BLOCK = (
+    ["self_attn.q_proj", "self_attn.k_proj", "self_attn.v_proj"],
+    {"layer_norm1": "norm1", "layer_norm2": "norm2", "self_attn.out_proj": "attn.proj"},
+)
+
+
 def _block_keys(
     ours: str, theirs: str, qkv: list[str], renamed: dict[str, str]
 ) -> dict[str, tuple[tuple[str, ...], Any]]:
@@ -312,12 +323,7 @@ def _dinov2_keys(layers: int) -> dict[str, tuple[tuple[str, ...], Any]]:
     }
     for i in range(layers):
         ours, theirs = f"encoder.layer.{i}.", f"blocks.{i}."
-        keys.update(
-            _block_keys(
-                ours, theirs, [f"attention.attention.{n}" for n in ("query", "key", "value")],
-                {"norm1": "norm1", "norm2": "norm2", "attention.output.dense": "attn.proj"},
-            )
-        )  # fmt: skip
+        keys.update(_block_keys(ours, theirs, *_DINOV2_BLOCK))
         keys[f"{ours}layer_scale1.lambda1"] = ((f"{theirs}ls1.gamma",), _same)
         keys[f"{ours}layer_scale2.lambda1"] = ((f"{theirs}ls2.gamma",), _same)
     return keys
@@ -354,13 +360,7 @@ def _siglip_keys(layers: int, head: bool) -> dict[str, tuple[tuple[str, ...], An
             for p in ("weight", "bias"):
                 keys[f"{h}{ours}.{p}"] = ((f"{a}{theirs}.{p}",), _same)
     for i in range(layers):
-        ours, theirs = f"{v}encoder.layers.{i}.", f"blocks.{i}."
-        keys.update(
-            _block_keys(
-                ours, theirs, [f"self_attn.{n}" for n in ("q_proj", "k_proj", "v_proj")],
-                {"layer_norm1": "norm1", "layer_norm2": "norm2", "self_attn.out_proj": "attn.proj"},
-            )
-        )  # fmt: skip
+        keys.update(_block_keys(f"{v}encoder.layers.{i}.", f"blocks.{i}.", *_SIGLIP_BLOCK))
     return keys
 
 
