@@ -25,11 +25,7 @@ elements beyond 1e-5.
 
 from __future__ import annotations
 
-import os
 import re
-import socket
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
@@ -37,7 +33,8 @@ import torch
 import torch.distributed as dist
 from safetensors.torch import load_file
 
-from tests.policies.test_salt_minivla_e2e import BIN, ROOT, train_args
+from tests.fixtures.launch import accelerate_two_processes, free_port, run_logged
+from tests.policies.test_salt_minivla_e2e import BIN, train_args
 
 STEPS = 4
 pytestmark = [
@@ -64,27 +61,7 @@ def logged(log: str) -> dict[int, tuple[str, str]]:
 
 
 def run_train(prefix: list[str], args: list[str], log: Path, port: int) -> str:
-    env = {k: v for k, v in os.environ.items() if not k.startswith("PYTEST")}
-    env.update(
-        HF_HUB_OFFLINE="1",
-        OMP_NUM_THREADS="1",
-        WANDB_MODE="disabled",
-        CUDA_VISIBLE_DEVICES="",
-        MASTER_PORT=str(port),
-        PYTHONPATH=str(ROOT),
-    )
-    proc = subprocess.run(
-        [*prefix, str(BIN / "lerobot-train"), *args],
-        cwd=ROOT,
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=1800,
-    )
-    text = proc.stdout + proc.stderr
-    log.write_text(text)
-    assert proc.returncode == 0, text[-4000:]
-    return text
+    return run_logged([*prefix, str(BIN / "lerobot-train"), *args], port, log, timeout=1800)
 
 
 @pytest.mark.timeout(3600)  # two lerobot-train runs; ~20 min each at load 14 on 2 cores
@@ -94,15 +71,9 @@ def test_lerobot_train_on_two_processes_equals_one_process(
     base = train_args(
         tokenizer_dirs["vqvae"], policy_dataset, vision_dirs, tiny_lm_dir, tmp_path / "x", STEPS
     )
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
+    port = free_port()
     runs = {}
-    for name, prefix, batch in [
-        ("two", [sys.executable, "-m", "accelerate.commands.launch", "--multi_gpu", "--num_processes=2",
-                 f"--main_process_port={port}"], 2),
-        ("one", [], 4),
-    ]:  # fmt: skip
+    for name, prefix, batch in [("two", accelerate_two_processes(port), 2), ("one", [], 4)]:
         args = [a if not a.startswith("--output_dir=") else f"--output_dir={tmp_path / name}" for a in base]
         runs[name] = run_train(prefix, with_batch_size(args, batch), tmp_path / f"{name}.log", port)
     assert "Effective batch size: 2 x 2 = 4" in runs["two"], runs["two"][-2000:]

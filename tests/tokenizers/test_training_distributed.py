@@ -17,11 +17,7 @@ loss by 1.0 % (1000x the tolerance), a strided split (``picked[rank::2]``) by 52
 from __future__ import annotations
 
 import json
-import os
 import re
-import socket
-import subprocess
-import sys
 from pathlib import Path
 
 import draccus
@@ -34,8 +30,8 @@ from lerobot_salt.tokenizers import training
 from lerobot_salt.tokenizers.base import ActionTokenizer
 from lerobot_salt.tokenizers.chunking import collate_episodes
 from lerobot_salt.tokenizers.rvq import ResidualVQ
+from tests.fixtures.launch import accelerate_two_processes, free_port, run_logged
 
-ROOT = Path(__file__).resolve().parents[2]
 pytestmark = [
     pytest.mark.slow,
     pytest.mark.skipif(
@@ -59,32 +55,11 @@ COMMON = [
 LOSS_TERMS = {"loss", "recon_l1", "commit_loss", "codebook_loss"}
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def launch_two_processes(args: list[str], log: Path) -> str:
     """The README's multi-process command, on 2 CPU processes; returns its output."""
     port = free_port()
-    env = {k: v for k, v in os.environ.items() if not k.startswith("PYTEST")}
-    env.update(
-        OMP_NUM_THREADS="1",
-        HF_HUB_OFFLINE="1",
-        WANDB_MODE="disabled",
-        CUDA_VISIBLE_DEVICES="",
-        MASTER_PORT=str(port),
-        PYTHONPATH=str(ROOT),
-    )
-    cmd = [
-        sys.executable, "-m", "accelerate.commands.launch", "--multi_gpu", "--num_processes=2",
-        f"--main_process_port={port}", "-m", "lerobot_salt.scripts.train_tokenizer", *args,
-    ]  # fmt: skip
-    proc = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
-    log.write_text(proc.stdout + proc.stderr)
-    assert proc.returncode == 0, (proc.stdout + proc.stderr)[-4000:]
-    return proc.stdout + proc.stderr
+    cmd = [*accelerate_two_processes(port), "-m", "lerobot_salt.scripts.train_tokenizer", *args]
+    return run_logged(cmd, port, log, timeout=600)
 
 
 def run_one_process(args: list[str], monkeypatch) -> int:
