@@ -305,24 +305,28 @@ def test_saved_policy_keeps_its_end_tokens(recipe_policy, tmp_path):
 
 def test_n_action_steps_1_requeries_every_step(policy_dataset, tokenizer_dirs, vision_dirs, tiny_lm_dir):
     """miniVLA's protocol (--policy.n_action_steps=1): every select_action predicts a fresh chunk from the
-    current observation and returns its first step; with 8 the second call serves the first chunk's step 1."""
+    current observation and returns its first step; with 8 the second call serves the first chunk's step 1.
+    A batch of 2 under the default ``batch_invariant``: select_action predicts through
+    ``predict_action_chunk_per_sample``, so that is the chunk its actions must equal bit for bit."""
     served = {}
     for steps in (1, 8):
         policy, pre, _, ds = make_tiny_policy(
             "vqvae", policy_dataset, tokenizer_dirs, vision_dirs, tiny_lm_dir, n_action_steps=steps
         )
+        assert policy.config.batch_invariant
         make_distinguishable(policy)
         a, b = pre(fixed_batch(ds, (0, 17))), pre(fixed_batch(ds, (50, 90)))
-        chunk_a, chunk_b = policy.predict_action_chunk(a), policy.predict_action_chunk(b)
+        predict = policy.predict_action_chunk_per_sample
+        chunk_a, chunk_b = predict(a), predict(b)
         assert not torch.equal(chunk_a[:, 0], chunk_b[:, 0])  # the two observations are told apart
         policy.reset()
         calls = []
 
-        def counted(batch, _predict=policy.predict_action_chunk, _calls=calls, **kw):
+        def counted(batch, _predict=predict, _calls=calls, **kw):
             _calls.append(1)
             return _predict(batch, **kw)
 
-        policy.predict_action_chunk = counted
+        policy.predict_action_chunk_per_sample = counted
         served[steps] = [policy.select_action(x) for x in (a, b, a)], len(calls), (chunk_a, chunk_b)
     (first, second, third), n_calls, (chunk_a, chunk_b) = served[1]
     assert n_calls == 3
