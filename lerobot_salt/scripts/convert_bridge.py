@@ -5,7 +5,7 @@ The RLDS release, read without TensorFlow, 8 worker processes, ``bridge_orig`` a
     lerobot-salt-convert-bridge --raw_dir=/data/bridge_dataset/1.0.0 --output_dir=/data/bridge_lerobot \
         --split=train --num_workers=8
 
-The shared 25-episode sample with the release's raw actions (about 20 s on 2 cores)::
+The shared 25-episode sample with the release's raw actions (about 30 s on 2 shared cores; timings below)::
 
     lerobot-salt-convert-bridge --config_path=configs/bridge/sample_raw.json --output_dir=outputs/bridge_sample
 
@@ -20,7 +20,9 @@ INTEGER_FAST IDCT through ``simplejpeg``); ``--jpeg_decoder=pil`` decodes with P
 (up to 17 levels away). The ``bridge_orig`` conversion of the shared sample (25 episodes) with PNG frames took
 28.5 to 30.2 s wall, imports included, on 2 cores at load average ~6 (``OMP_NUM_THREADS=1
 lerobot-salt-convert-bridge --raw_dir=../shared/data/bridge_rlds_sample/1.0.0 --output_dir=OUT
---use_videos=false``); at load average ~15 under ``nice -n 19``, 45.3 s with the video default, 54.5 s with PNG.
+--use_videos=false``); at load average ~15 under ``nice -n 19``, 45.3 s with the video default, 54.5 s with PNG. Throughput at
+BridgeV2's own shape (frames/s per core, memory per worker, the full release's projected hours, where the
+CPU time goes): ``benchmarks/bench_convert_bridge.py`` and docs/bridge.md, "Throughput and memory".
 
 An interrupted RLDS conversion resumes when rerun with the same options: finished shards are kept in
 ``<output_dir>.parts/``, and are converted again when their source shard changed (size or mtime). The summary (episodes, frames, instructions, skipped records and why) is logged and
