@@ -282,8 +282,11 @@ class SaltMinivla(nn.Module):
             raise ValueError(f"{OBS_STATE!r} has non-finite values in sample(s) {bad} of the batch")
         return state
 
-    def check_inputs(self, batch: dict[str, Tensor]) -> tuple[list[Tensor], Tensor]:
-        """The checked cameras (float (B, 3, H, W) each) and prompt ids (B, L_p); errors name the samples."""
+    def check_inputs(self, batch: dict[str, Tensor]) -> tuple[list[Tensor], Tensor, Tensor | None]:
+        """The checked cameras (float (B, 3, H, W) each), prompt ids (B, L_p) and state; errors name the samples.
+
+        The state is the normalized ``observation.state`` (B, D_s) of a ``use_state`` policy, else None.
+        """
         if OBS_LANGUAGE_TOKENS not in batch:
             raise KeyError(
                 f"batch has no {OBS_LANGUAGE_TOKENS!r}: the preprocessor lacks its salt_minivla_prompt step "
@@ -298,16 +301,15 @@ class SaltMinivla(nn.Module):
                 f"batch sizes differ: {named} image(s) but {text_ids.shape[0]} prompt(s) (task); give one "
                 "instruction per sample (observation['task'] = a list of B strings) and one image per sample"
             )
-        if self.state_projector is not None:
-            self._state(batch)
-        return images, text_ids
+        state = self._state(batch) if self.state_projector is not None else None
+        return images, text_ids, state
 
     def embed_prefix(self, batch: dict[str, Tensor]) -> tuple[Tensor, Tensor]:
         """[State token,] patches of every camera, then the prompt: embeddings (B, S, H_lm) and mask (B, S)."""
-        images, text_ids = self.check_inputs(batch)
+        images, text_ids, state = self.check_inputs(batch)
         patches = [self.projector(self.vision(img)) for img in images]  # each (B, N, H_lm)
-        if self.state_projector is not None:
-            patches.insert(0, self.state_projector(self._state(batch))[:, None])  # (B, 1, H_lm)
+        if state is not None:
+            patches.insert(0, self.state_projector(state)[:, None])  # (B, 1, H_lm)
         vis = torch.cat(patches, dim=1)  # (B, [1 +] cams * N, H_lm)
         text_mask = batch[OBS_LANGUAGE_ATTENTION_MASK].bool()  # (B, L_p), left-padded
         text = self.lm.get_input_embeddings()(text_ids).to(vis.dtype)  # (B, L_p, H_lm)
