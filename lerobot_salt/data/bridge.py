@@ -642,6 +642,15 @@ def convert_rlds(cfg: BridgeConvertConfig) -> ConversionSummary:
         "keep_blank_instructions": cfg.keep_blank_instructions, "use_videos": cfg.use_videos,
         "jpeg_decoder": cfg.jpeg_decoder,
     }  # fmt: skip
+    if parts.is_symlink() or (
+        parts.exists() and not (parts / _OPTIONS_FILE).is_file() and any(parts.iterdir())
+    ):
+        # ours always holds its options file (written before the first shard): this one is never adopted, since
+        # its unfinished shards would be removed and the whole folder deleted after the merge
+        raise FileExistsError(
+            f"{parts} exists and is not a conversion's shard folder (no {_OPTIONS_FILE}): refusing to use or "
+            "delete it; move it away or choose another output_dir"
+        )
     if (parts / _OPTIONS_FILE).is_file():
         previous = json.loads((parts / _OPTIONS_FILE).read_text())
         if previous != options:

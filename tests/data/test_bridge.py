@@ -550,6 +550,24 @@ def test_an_output_dir_made_during_the_conversion_is_not_replaced(tmp_path, monk
     assert (tmp_path / "out.tmp" / "out" / "meta" / "info.json").is_file()  # the converted dataset, kept
 
 
+def test_a_parts_folder_we_did_not_write_is_refused_and_left_untouched(tmp_path):
+    """``<output_dir>.parts`` without the conversion's options file is not adopted (its unfinished shards would
+    be removed, and the whole folder deleted after the merge)."""
+    raw = make_raw_dir(tmp_path / "raw", [sample_records()[:1]])
+    foreign = tmp_path / "out.parts"
+    (foreign / "train-00000").mkdir(parents=True)
+    (foreign / "train-00000" / "theirs.txt").write_text("theirs")
+    before = _tree(foreign)
+    cfg = BridgeConvertConfig(raw_dir=raw, output_dir=tmp_path / "out", cameras=[])
+    with pytest.raises(FileExistsError, match=r"out\.parts exists and is not a conversion's shard folder"):
+        convert_rlds(cfg)
+    assert _tree(foreign) == before and not (tmp_path / "out").exists()
+    (foreign / "train-00000" / "theirs.txt").unlink()
+    (foreign / "train-00000").rmdir()  # an empty folder holds nothing to lose: the conversion proceeds
+    convert_rlds(cfg)
+    assert (tmp_path / "out" / "meta" / "info.json").is_file() and not foreign.exists()
+
+
 @pytest.mark.parametrize("marker", [None, {"staging_for": "another_output"}])
 def test_a_staging_folder_we_did_not_write_is_refused_and_left_untouched(tmp_path, marker):
     raw = make_raw_dir(tmp_path / "raw", [sample_records()[:1]])
