@@ -515,8 +515,8 @@ def section_signatures(data: ReportData, options: ReportOptions, figures: Path) 
     from scipy.stats import pearsonr
 
     from lerobot_salt.analysis.report_signatures import (
+        FAMILIES,
         FEATURE_NAMES,
-        FEATURES,
         cohens_d_one_vs_rest,
         episode_reconstructions,
         feature_matrix,
@@ -546,9 +546,8 @@ def section_signatures(data: ReportData, options: ReportOptions, figures: Path) 
                        "mean_abs_diff": float(np.abs(d[ok] - dr[ok]).mean()) if ok.any() else None,
                        "top3_kept": kept}  # fmt: skip
     fig = plot_signatures(d, data.classes, figures / "signatures.png")
-    families = sorted({f for f, _ in FEATURES}, key=[f for f, _ in FEATURES].index)
     md = [
-        f"{len(FEATURE_NAMES)} interpretable trajectory features in {len(families)} families ({', '.join(families)}; "
+        f"{len(FEATURE_NAMES)} interpretable trajectory features in {len(FAMILIES)} families ({', '.join(FAMILIES)}; "
         "`lerobot_salt.analysis.report_signatures`, this project's set after the paper's appendix) of each "
         "episode's raw actions; Cohen's d of each verb's episodes against all others (pooled SD). Each verb's "
         "three features of largest |d|:",
