@@ -11,7 +11,16 @@ section (:data:`SECTIONS`), and writes into ``output_dir``::
 
 Resumable: a section whose ``sections/<name>.json`` exists with the same inputs (dataset episodes, tokenizer
 files, section options: the ``fingerprint``) is not run again; report.md and report.json are rebuilt from the
-section files on every run. A section that cannot run on the given inputs is recorded as skipped, with the
+section files on every run.
+
+Probes: every section asks :meth:`ReportData.probes` for its verb probes, which runs each distinct probe once
+per report: a probe is keyed by a sha256 of everything ``run_probe`` reads (the input tensors, the labels, the
+class names, the probe settings; the torch version and thread count), so the summary's token-id probe of a
+tokenizer and the rate sweep's point of that tokenizer, or the summary's continuous reference and the sweep's,
+are one computation. Each result is also saved as ``sections/probes/<key>.json``, so a resumed or extended
+report reuses it. The probes one call asks for run in ``probe_workers`` processes (auto: the free cores of
+:func:`lerobot_salt.threads.free_cores`), each at the report's torch thread count; a probe's numbers do not
+depend on the process that trains it (every fold model seeds itself). A section that cannot run on the given inputs is recorded as skipped, with the
 reason, and the other sections go on; a skip is not saved as finished, so a rerun tries that section again.
 
 Bad input: no ``meta/verb_labels.json`` (the error says to run ``lerobot-salt-label-verbs``); classes with fewer
@@ -21,6 +30,7 @@ differs from the dataset's, or whose chunk size differs from the first tokenizer
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import logging
@@ -28,12 +38,21 @@ from collections import Counter
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
+import torch
 from tqdm import tqdm
 
-from lerobot_salt.analysis.probes import ProbeConfig, load_labeled_episodes
+from lerobot_salt.analysis import probes as probe_lib
+from lerobot_salt.analysis.probes import (
+    ProbeConfig,
+    ProbeInputs,
+    ProbeResult,
+    continuous_inputs,
+    load_labeled_episodes,
+    token_inputs,
+)
 from lerobot_salt.atomic import atomic_write_json, atomic_write_text
 from lerobot_salt.data.reading import Episode, episode_instructions, load_episodes, split_episodes
 from lerobot_salt.tokenizers.base import ActionTokenizer, file_sha256
@@ -89,11 +108,16 @@ class ReportOptions:
     policy: str | None = None
     # E_in probe: principal components of the action rows the probe reads (0: all of the LM's dimensions).
     e_in_components: int = 64
+    # Processes that train the probes one section asks for side by side (null or 0: auto, the free cores of
+    # lerobot_salt.threads.free_cores divided by the torch threads per process). No number depends on it.
+    probe_workers: int | None = None
 
     def __post_init__(self) -> None:
         unknown = [s for s in self.sections if s not in SECTION_ORDER]
         if unknown:
             raise ValueError(f"unknown report sections {unknown}; choose from {list(SECTION_ORDER)}")
+        if self.probe_workers is not None and self.probe_workers < 0:
+            raise ValueError(f"--probe_workers must be >= 0 (0 or null: auto), got {self.probe_workers}")
         if self.e_in_components < 0 or self.goal_batch_size < 1:
             raise ValueError(
                 f"--e_in_components must be >= 0 (0: all dimensions) and --goal_batch_size >= 1; got "
@@ -130,18 +154,83 @@ class ReportData:
     # Where a running section keeps its finished parts (sections/parts/<section>/), and their fingerprint.
     parts_dir: Path | None = None
     parts_fingerprint: dict[str, Any] = field(default_factory=dict)
+    # Where finished probes are saved (sections/probes/; None: kept in memory only), the ones of this run by
+    # key, and the processes that train them (1: in this process).
+    probe_dir: Path | None = None
+    probe_results: dict[str, ProbeResult] = field(default_factory=dict)
+    probe_workers: int = 1
+
+    def load_part(self, name: str) -> dict[str, Any] | None:
+        """The part ``name`` saved by an earlier run of the running section with the same inputs, else None."""
+        if self.parts_dir is None:
+            return None
+        done = _load_done(self.parts_dir / f"{name}.json", self.parts_fingerprint)
+        return None if done is None else done["part"]
+
+    def save_part(self, name: str, part: dict[str, Any]) -> dict[str, Any]:
+        """Save a finished part of the running section (a no-op outside a section); returns ``part``."""
+        if self.parts_dir is not None:
+            atomic_write_json(
+                self.parts_dir / f"{name}.json", {"fingerprint": self.parts_fingerprint, "part": part}
+            )
+        return part
 
     def cached_part(self, name: str, compute: Callable[[], dict[str, Any]]) -> dict[str, Any]:
         """``compute()``, or its JSON saved by an earlier run of the same section with the same inputs."""
-        if self.parts_dir is None:
-            return compute()
-        path = self.parts_dir / f"{name}.json"
-        done = _load_done(path, self.parts_fingerprint)
-        if done is not None:
-            return done["part"]
-        part = compute()
-        atomic_write_json(path, {"fingerprint": self.parts_fingerprint, "part": part})
-        return part
+        done = self.load_part(name)
+        return done if done is not None else self.save_part(name, compute())
+
+    def token_inputs(self, name: str, max_chunks: int) -> ProbeInputs:
+        """The token-id probe inputs of given tokenizer ``name`` on the labelled episodes, encoded once."""
+        key = f"token_inputs/{name}/{max_chunks}"
+        if key not in self.cache:
+            self.cache[key] = token_inputs(self.tokenizers[name], self.episodes, max_chunks)
+        return self.cache[key]
+
+    def continuous_inputs(self, max_chunks: int) -> ProbeInputs:
+        """The continuous reference's inputs (``probe_continuous``'s: the labelled episodes' statistics)."""
+        key = f"continuous_inputs/{max_chunks}"
+        if key not in self.cache:
+            from lerobot_salt.tokenizers.normalization import compute_action_stats
+
+            stats = compute_action_stats(np.concatenate([ep.actions for ep in self.episodes]))
+            self.cache[key] = continuous_inputs(self.episodes, stats, max_steps=max_chunks * 8)
+        return self.cache[key]
+
+    def probes(self, jobs: Sequence[ProbeJob], desc: str = "probes") -> list[ProbeResult]:
+        """``run_probe`` of each job on the labelled episodes, each distinct probe computed once per report.
+
+        A job whose key (:func:`probe_key`) was computed earlier in this report, or saved in ``probe_dir`` by an
+        earlier run, is not trained again; the rest run in ``probe_workers`` processes. Each result is
+        ``run_probe``'s, with the job's ``mode``.
+        """
+        keys = [probe_key(j.inputs, self.labels, self.classes, j.cfg) for j in jobs]
+        todo: dict[str, ProbeJob] = {}
+        for key, job in zip(keys, jobs, strict=True):
+            if key in self.probe_results or key in todo:
+                continue
+            saved = self._load_probe(key)
+            if saved is not None:
+                self.probe_results[key] = saved
+            else:
+                todo[key] = job
+        for key, res in run_probe_jobs(todo, self.labels, self.classes, self.probe_workers, desc):
+            self.probe_results[key] = res
+            if self.probe_dir is not None:
+                atomic_write_json(self.probe_dir / f"{key}.json", {"key": key, "result": res.to_dict()})
+        return [
+            dataclasses.replace(self.probe_results[k], mode=j.mode) for k, j in zip(keys, jobs, strict=True)
+        ]
+
+    def _load_probe(self, key: str) -> ProbeResult | None:
+        if self.probe_dir is None:
+            return None
+        path = self.probe_dir / f"{key}.json"
+        try:
+            saved = json.loads(path.read_text()) if path.is_file() else None
+        except json.JSONDecodeError:
+            return None
+        return ProbeResult(**saved["result"]) if saved and saved.get("key") == key else None
 
     def heldout_episodes(self) -> list[Episode]:
         """The held-out side of the by-episode split (labelled or not), read once."""
@@ -158,6 +247,85 @@ class ReportData:
                 self.repo_id, self.root, self.action_key, episodes=self.train_indices
             )
         return self.cache["train"]
+
+
+# ------------------------------------------------------------------------------------------------ probes
+class ProbeJob(NamedTuple):
+    """One verb probe a section asks for: ``run_probe(inputs, labels, classes, cfg, mode)``."""
+
+    inputs: ProbeInputs
+    cfg: ProbeConfig
+    mode: str
+
+
+def probe_key(inputs: ProbeInputs, labels: np.ndarray, classes: Sequence[str], cfg: ProbeConfig) -> str:
+    """sha256 of everything ``run_probe`` reads: equal keys, equal results (bit for bit, one torch install).
+
+    The input tensors (dtype, shape, bytes: the padded width sets the probe's position table), the labels, the
+    class names, every probe setting, and the torch version and thread count (float rounding may depend on them).
+    """
+    h = hashlib.sha256()
+    for name, t in zip(ProbeInputs._fields, inputs, strict=True):
+        h.update(name.encode())
+        if t is None:
+            h.update(b"-")
+            continue
+        t = t.detach().cpu().contiguous()
+        h.update(f"{t.dtype}{tuple(t.shape)}".encode())
+        h.update(t.numpy().tobytes())
+    h.update(np.ascontiguousarray(labels, dtype=np.int64).tobytes())
+    meta = {"classes": list(classes), "probe": asdict(cfg), "torch": torch.__version__,
+            "threads": torch.get_num_threads()}  # fmt: skip
+    h.update(json.dumps(meta, sort_keys=True).encode())
+    return h.hexdigest()
+
+
+def _probe_worker(job: ProbeJob, labels: np.ndarray, classes: list[str], threads: int) -> ProbeResult:
+    """A worker process's probe (spawned: the report's torch thread count, no progress bars)."""
+    torch.set_num_threads(threads)
+    return probe_lib.run_probe(job.inputs, labels, classes, job.cfg, mode=job.mode, progress=False)
+
+
+def run_probe_jobs(
+    jobs: dict[str, ProbeJob], labels: np.ndarray, classes: Sequence[str], workers: int, desc: str = "probes"
+):
+    """Yield ``(key, run_probe result)`` of each job, trained here (``workers`` <= 1) or in worker processes.
+
+    Workers are spawned (no forked torch state), each at this process's torch thread count; the jobs are handed
+    out longest first (by total real positions) so that the long probes do not come last.
+    """
+    if not jobs:
+        return
+    workers = min(workers, len(jobs))
+    if workers <= 1:
+        for key, job in tqdm(jobs.items(), desc=desc, unit="probe"):
+            yield key, probe_lib.run_probe(job.inputs, labels, list(classes), job.cfg, mode=job.mode)
+        return
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    order = sorted(jobs, key=lambda k: -int(jobs[k].inputs.mask.sum()))
+    threads = torch.get_num_threads()
+    with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+        futures = {pool.submit(_probe_worker, jobs[k], labels, list(classes), threads): k for k in order}
+        for fut in tqdm(as_completed(futures), total=len(futures), desc=f"{desc} ({workers} processes)",
+                        unit="probe"):  # fmt: skip
+            yield futures[fut], fut.result()
+
+
+def probe_workers(requested: int | None) -> tuple[int, str]:
+    """Processes for the probes: ``requested`` (> 0), else the free cores over the torch threads per process.
+
+    Auto follows :mod:`lerobot_salt.threads`: each process keeps the report's thread count (1 for the probe's
+    small models), and only the cores no other job is using are taken (``free_cores``: the load average counts).
+    """
+    if requested:
+        return requested, "--probe_workers"
+    from lerobot_salt.threads import free_cores
+
+    free, counted = free_cores()
+    n = max(1, free // max(1, torch.get_num_threads()))
+    return n, f"auto: {counted}, {torch.get_num_threads()} torch thread(s) each"
 
 
 # ------------------------------------------------------------------------------------------------ inputs
@@ -342,6 +510,10 @@ def run_sections(
     figures.mkdir(parents=True, exist_ok=True)
     (output_dir / "sections").mkdir(parents=True, exist_ok=True)
     chosen = [s for s in SECTION_ORDER if s in options.sections]
+    data.probe_dir = output_dir / "sections" / "probes"
+    data.probe_dir.mkdir(parents=True, exist_ok=True)
+    data.probe_workers, why = probe_workers(options.probe_workers)
+    logger.info("probe processes: %d (%s)", data.probe_workers, why)
     out = {}
     for name in tqdm(chosen, desc="report sections", unit="section"):
         path = output_dir / "sections" / f"{name}.json"

@@ -23,10 +23,9 @@ from pathlib import Path
 from typing import Any
 
 import torch
-from tqdm import tqdm
 
-from lerobot_salt.analysis.probes import ProbeInputs, ProbeResult, run_probe, token_inputs
-from lerobot_salt.analysis.report import ReportData, ReportOptions, SectionSkippedError
+from lerobot_salt.analysis.probes import ProbeInputs, ProbeResult, token_inputs
+from lerobot_salt.analysis.report import ProbeJob, ReportData, ReportOptions, SectionSkippedError
 
 
 def check_policy(source: str, action_dim: int) -> None:
@@ -117,9 +116,12 @@ def e_in_results(data: ReportData, options: ReportOptions) -> dict[str, Any]:
         "lm_width": int(policy.model.lm.get_input_embeddings().embedding_dim),
         "blocks": int(vocab.num_blocks), "components": int(rows.shape[-1]), "variance_kept": kept,
     }  # fmt: skip
-    for name, mode, x in tqdm([("e_in", "e_in", inputs), ("token_ids", "tokens", tokens)], desc="E_in probes",
-                              unit="probe"):  # fmt: skip
-        out[name] = run_probe(x, data.labels, data.classes, options.probe, mode=mode).to_dict()
+    # side by side, and once per report (the token-id probe is the summary's when the policy's tokenizer is given)
+    e_in, ids = data.probes(
+        [ProbeJob(inputs, options.probe, "e_in"), ProbeJob(tokens, options.probe, "tokens")],
+        desc="E_in probes",
+    )
+    out["e_in"], out["token_ids"] = e_in.to_dict(), ids.to_dict()
     data.cache["e_in"] = out
     return out
 

@@ -17,14 +17,8 @@ import torch
 from tqdm import tqdm
 
 from lerobot_salt.analysis.plots import plot_confusion
-from lerobot_salt.analysis.probes import (
-    ProbeInputs,
-    probe_continuous,
-    probe_tokenizer,
-    run_probe,
-    token_inputs,
-)
-from lerobot_salt.analysis.report import ReportData, ReportOptions, SectionSkippedError
+from lerobot_salt.analysis.probes import ProbeInputs, token_inputs
+from lerobot_salt.analysis.report import ProbeJob, ReportData, ReportOptions, SectionSkippedError
 from lerobot_salt.analysis.report_cooccurrence import analyse_tokenizer, mcnemar_exact
 from lerobot_salt.atomic import atomic_save_figure
 from lerobot_salt.tokenizers.chunking import collate_episodes
@@ -71,15 +65,19 @@ def section_summary(data: ReportData, options: ReportOptions, figures: Path) -> 
     """The paper's Table 3 shape: rate, held-out reconstruction L1, token-id probe; the continuous reference."""
     heldout = data.heldout_episodes() if data.heldout_indices else []
     jobs = [*data.tokenizers, "continuous"]
+    cfg = options.probe
+    # probe_tokenizer's and probe_continuous's probes, run side by side (and once per report: the sweep's too)
+    results = data.probes(
+        [ProbeJob(data.token_inputs(n, cfg.max_chunks), cfg, "tokens") for n in data.tokenizers]
+        + [ProbeJob(data.continuous_inputs(cfg.max_chunks), cfg, "continuous")],
+        desc="summary probes",
+    )
     rows, figs = {}, []
-    for name in tqdm(jobs, desc="summary probes", unit="probe"):
+    for name, res in zip(jobs, results, strict=True):
         if name == "continuous":
-            stats = compute_action_stats(np.concatenate([ep.actions for ep in data.episodes]))
-            res = probe_continuous(data.episodes, data.labels, data.classes, stats, options.probe)
             row: dict[str, Any] = {"bits_per_timestep": None, "recon_l1": None}
         else:
             tok = data.tokenizers[name]
-            res = probe_tokenizer(tok, data.episodes, data.labels, data.classes, options.probe)
             recon = None
             if heldout:
                 batch = collate_episodes(heldout, tok.stats, tok.config.chunk_size)
@@ -173,7 +171,13 @@ def _sweep_base(data: ReportData) -> dict[str, Any]:
     return {"chunk_size": 8, "action_dim": d, "gripper_dims": [6] if d == 7 else []}
 
 
-def _rate_point(data: ReportData, options: ReportOptions, tok, heldout) -> dict[str, Any]:
+def _rate_point(
+    data: ReportData, options: ReportOptions, tok, heldout, name: str | None = None
+) -> tuple[dict[str, Any], ProbeInputs | None]:
+    """A tokenizer's sweep point without its probe, and the inputs of its probe (None: ``--sweep_probe=false``).
+
+    ``name``: a given tokenizer's (its inputs are the summary's); None for a refitted one.
+    """
     point: dict[str, Any] = {"bits_per_timestep": float(tok.bits_per_timestep),
                              "tokens_per_chunk": float(tok.tokens_per_chunk), "vocab_size": int(tok.vocab_size)}  # fmt: skip
     point["l1"] = (
@@ -181,10 +185,16 @@ def _rate_point(data: ReportData, options: ReportOptions, tok, heldout) -> dict[
         if heldout
         else None
     )
-    if options.sweep_probe:
-        res = probe_tokenizer(tok, data.episodes, data.labels, data.classes, options.probe)
-        point["mi_bits"], point["mi_bits_se"] = res.mutual_information_bits, res.mutual_information_bits_se
-        point["macro_f1"] = res.macro_f1
+    if not options.sweep_probe:
+        return point, None
+    if name is not None:
+        return point, data.token_inputs(name, options.probe.max_chunks)
+    return point, token_inputs(tok, data.episodes, options.probe.max_chunks)
+
+
+def _add_probe(point: dict[str, Any], res) -> dict[str, Any]:
+    point["mi_bits"], point["mi_bits_se"] = res.mutual_information_bits, res.mutual_information_bits_se
+    point["macro_f1"] = res.macro_f1
     return point
 
 
@@ -227,8 +237,13 @@ def prefix_inputs(inputs: ProbeInputs, num_groups: int) -> ProbeInputs:
     return ProbeInputs(ids, None, slot, mask)
 
 
-def _prefix_point(data: ReportData, options: ReportOptions, name: str, g: int, heldout) -> dict[str, Any]:
-    """The rate point of tokenizer ``name`` decoded from (and probed on) its first ``g`` residual groups."""
+def _prefix_point(
+    data: ReportData, options: ReportOptions, name: str, g: int, heldout
+) -> tuple[dict[str, Any], ProbeInputs | None]:
+    """The rate point of tokenizer ``name`` decoded from its first ``g`` residual groups, without its probe.
+
+    Returns the point and the inputs of its probe on those groups (None: not probed at this g).
+    """
     tok = data.tokenizers[name]
     c = tok.config
     point: dict[str, Any] = {"setting": f"groups={g}", "groups": g,
@@ -242,13 +257,8 @@ def _prefix_point(data: ReportData, options: ReportOptions, name: str, g: int, h
         point["l1"] = None
     wanted = options.vq_prefix_probe
     if options.sweep_probe and (wanted is None or g in wanted):
-        if f"token_inputs/{name}" not in data.cache:
-            data.cache[f"token_inputs/{name}"] = token_inputs(tok, data.episodes, options.probe.max_chunks)
-        inputs = prefix_inputs(data.cache[f"token_inputs/{name}"], g)
-        res = run_probe(inputs, data.labels, data.classes, options.probe, mode=f"tokens, groups 1..{g}")
-        point["mi_bits"], point["mi_bits_se"] = res.mutual_information_bits, res.mutual_information_bits_se
-        point["macro_f1"] = res.macro_f1
-    return point
+        return point, prefix_inputs(data.token_inputs(name, options.probe.max_chunks), g)
+    return point, None
 
 
 def plot_rate_distortion(series: dict[str, list[dict]], continuous_mi: float | None, h_y: float | None,
@@ -328,41 +338,62 @@ def section_rate_distortion(data: ReportData, options: ReportOptions, figures: P
         if tok.prefix_groups:  # residual-group prefixes 1..G-1, then the tokenizer itself (G)
             jobs += [(name, f"groups={g}", g) for g in range(1, tok.prefix_groups)]
         jobs.append((name, "given", None))
-    series: dict[str, list[dict]] = {}
+    # Each unfinished point is computed without its probe first; then every probe of the sweep (and the
+    # continuous reference) runs as one batch of data.probes (side by side, each distinct probe once per
+    # report); each point is saved to parts/ as soon as its probe is in, as the probe results are.
+    cfg = options.probe
+    points: list[dict[str, Any] | None] = []
+    pending: list[tuple[int, str, ProbeInputs, str]] = []  # (index into points, part key, inputs, mode)
     for family, setting, make in tqdm(jobs, desc="rate-distortion points", unit="point"):
-
-        def compute(family=family, setting=setting, make=make) -> dict[str, Any]:
-            if isinstance(make, int):
-                return _prefix_point(data, options, family, make, heldout)
-            if make is None:
-                tok = data.tokenizers[family]
-                point = {"setting": setting, **_rate_point(data, options, tok, heldout)}
-                if tok.prefix_groups:
-                    point["groups"] = tok.prefix_groups
-                return point
-            tok = make().build(stats)
-            try:
-                fit_tokenizer(tok, train)
-            except ValueError as err:  # e.g. a FAST scale whose alphabet does not fit the vocabulary
-                return {"setting": setting, "skipped": str(err)}
-            return {"setting": setting, **_rate_point(data, options, tok, heldout)}
-
         if isinstance(make, int):
             key = f"prefix_{family}_g{make}"
         else:
             key = f"{family.split()[0]}_{setting.replace('=', '')}" if make is not None else f"given_{family}"
-        series.setdefault(family, []).append(data.cached_part(key, compute))
+        done = data.load_part(key)
+        if done is not None:
+            points.append(done)
+            continue
+        inputs, mode = None, "tokens"
+        if isinstance(make, int):
+            point, inputs = _prefix_point(data, options, family, make, heldout)
+            mode = f"tokens, groups 1..{make}"
+        elif make is None:
+            tok = data.tokenizers[family]
+            point, inputs = _rate_point(data, options, tok, heldout, name=family)
+            point = {"setting": setting, **point}
+            if tok.prefix_groups:
+                point["groups"] = tok.prefix_groups
+        else:
+            tok = make().build(stats)
+            try:
+                fit_tokenizer(tok, train)
+            except ValueError as err:  # e.g. a FAST scale whose alphabet does not fit the vocabulary
+                point = {"setting": setting, "skipped": str(err)}
+            else:
+                point, inputs = _rate_point(data, options, tok, heldout)
+                point = {"setting": setting, **point}
+        if inputs is None:
+            points.append(data.save_part(key, point))
+        else:
+            points.append(point)
+            pending.append((len(points) - 1, key, inputs, mode))
+    cont = data.load_part("continuous") if options.sweep_probe else None
+    probe_jobs = [ProbeJob(inputs, cfg, mode) for _, _, inputs, mode in pending]
+    if options.sweep_probe and cont is None:  # the summary's continuous reference (the same probe)
+        probe_jobs.append(ProbeJob(data.continuous_inputs(cfg.max_chunks), cfg, "continuous"))
+    results = data.probes(probe_jobs, desc="rate-distortion probes")
+    for (i, key, _, _), res in zip(pending, results, strict=False):
+        points[i] = data.save_part(key, _add_probe(points[i], res))
+    if options.sweep_probe and cont is None:
+        res = results[-1]
+        cont = data.save_part("continuous", {"mi_bits": res.mutual_information_bits,
+                                             "mi_bits_se": res.mutual_information_bits_se,
+                                             "label_entropy_bits": res.label_entropy_bits})  # fmt: skip
+    series: dict[str, list[dict]] = {}
+    for (family, _, _), point in zip(jobs, points, strict=True):
+        series.setdefault(family, []).append(point)
     continuous_mi = h_y = None
-    if options.sweep_probe:
-
-        def compute_continuous() -> dict[str, Any]:
-            # The summary's continuous reference (statistics of the labelled episodes, as lerobot-salt-probe).
-            cont_stats = compute_action_stats(np.concatenate([ep.actions for ep in data.episodes]))
-            res = probe_continuous(data.episodes, data.labels, data.classes, cont_stats, options.probe)
-            return {"mi_bits": res.mutual_information_bits, "mi_bits_se": res.mutual_information_bits_se,
-                    "label_entropy_bits": res.label_entropy_bits}  # fmt: skip
-
-        cont = data.cached_part("continuous", compute_continuous)
+    if cont is not None:
         continuous_mi, h_y = cont["mi_bits"], cont["label_entropy_bits"]
     fig = plot_rate_distortion(series, continuous_mi, h_y, figures / "rate_distortion.png")
     md = [

@@ -203,8 +203,9 @@ def test_report_cli_layout_numbers_and_resume(report_inputs, tmp_path, monkeypat
     assert list(sig["reconstructions"]) == ["vq", "bin"]
     sections = sorted((out / "sections").iterdir())
     assert [p.name for p in sections] == [
-        "cooccurrence.json", "parts", "rate_distortion.json", "signatures.json", "summary.json"
+        "cooccurrence.json", "parts", "probes", "rate_distortion.json", "signatures.json", "summary.json"
     ]  # fmt: skip
+    assert len(list((out / "sections" / "probes").iterdir())) == 3  # the summary's: vq, bin, continuous
     sections = [p for p in sections if p.is_file()]
     before = [(p.stat().st_mtime_ns, p.read_text()) for p in sections]
     assert _run(monkeypatch, root, toks, out, *SHORT_SWEEP) == payload
@@ -423,6 +424,155 @@ def test_rate_distortion_mi_matches_the_summary_reference(report_inputs, tmp_pat
     assert rates["continuous_mi_bits"] == summary["continuous"]["probe"]["mutual_information_bits"]
     assert rates["series"]["bin"][0]["mi_bits"] == summary["bin"]["probe"]["mutual_information_bits"]
     assert rates["label_entropy_bits"] == pytest.approx(np.log2(3))  # 10 episodes of each of 3 verbs
+
+
+# ================================================================================================ probe cache
+class _CountedProbe:
+    """Wraps probes.run_probe (the report's only way to train a probe): counts the calls, by mode."""
+
+    def __init__(self, monkeypatch):
+        from lerobot_salt.analysis import probes
+
+        self.modes: list[str] = []
+        self._orig = probes.run_probe
+        monkeypatch.setattr(probes, "run_probe", self)
+
+    def __call__(self, inputs, labels, classes, cfg=None, mode="", progress=None):
+        self.modes.append(mode)
+        return self._orig(inputs, labels, classes, cfg, mode=mode, progress=progress)
+
+
+def test_a_probe_shared_by_summary_and_sweep_is_trained_once_with_the_separate_numbers(
+    report_inputs, tmp_path, monkeypatch
+):
+    from lerobot_salt.analysis.probes import ProbeConfig, probe_continuous, probe_tokenizer
+    from lerobot_salt.data.reading import load_episodes
+    from lerobot_salt.data.verbs import VerbLabels
+    from lerobot_salt.tokenizers import ActionTokenizer, compute_action_stats
+
+    root, toks, _ = report_inputs
+    counted = _CountedProbe(monkeypatch)
+    out = tmp_path / "r"
+    args = ["--sections=[summary,rate_distortion]", "--bin_bins=[2]", "--fast_scales=[]", "--probe_workers=1"]
+    payload = _run(monkeypatch, root, toks[1:], out, *args)
+    # Summary: bin + continuous; sweep: the refitted bins=2 (new), the given bin and the continuous reference
+    # (both the summary's): 3 probes trained, not 5.
+    assert sorted(counted.modes) == ["continuous", "tokens", "tokens"]
+    summary, rates = payload["sections"]["summary"]["rows"], payload["sections"]["rate_distortion"]
+    # The shared probes' numbers are those of separate probe_tokenizer / probe_continuous calls, bit for bit.
+    labels = VerbLabels.load(root)
+    classes = payload["dataset"]["classes"]
+    episodes = load_episodes("local/report_test", root, episodes=sorted(labels.episodes))
+    y = np.array([classes.index(labels.episodes[ep.index]) for ep in episodes])
+    cfg = ProbeConfig(d_model=16, num_heads=2, num_layers=1, max_epochs=3)
+    tok = ActionTokenizer.from_pretrained(toks[1])
+    direct = probe_tokenizer(tok, episodes, y, classes, cfg)
+    stats = compute_action_stats(np.concatenate([ep.actions for ep in episodes]))
+    cont = probe_continuous(episodes, y, classes, stats, cfg)
+    given = rates["series"]["bin"][0]
+    assert (given["mi_bits"], given["mi_bits_se"], given["macro_f1"]) == (
+        direct.mutual_information_bits, direct.mutual_information_bits_se, direct.macro_f1
+    )  # fmt: skip
+    assert summary["bin"]["probe"]["mutual_information_bits"] == direct.mutual_information_bits
+    assert summary["bin"]["probe"]["confusion"] == direct.confusion
+    assert rates["continuous_mi_bits"] == cont.mutual_information_bits
+    assert summary["continuous"]["probe"]["macro_f1"] == cont.macro_f1
+    assert rates["series"]["bin (refit)"][0]["mi_bits"] != direct.mutual_information_bits  # another probe
+    # A rerun of both sections trains nothing: the finished probes are read back from sections/probes/.
+    assert len(list((out / "sections" / "probes").iterdir())) == 3
+    for name in ("summary", "rate_distortion"):
+        (out / "sections" / f"{name}.json").unlink()
+    shutil.rmtree(out / "sections" / "parts")
+    counted.modes.clear()
+    assert _run(monkeypatch, root, toks[1:], out, *args) == payload
+    assert counted.modes == []
+    # Another probe setting is another probe: trained again.
+    _run(monkeypatch, root, toks[1:], out, *args[:-1], "--sections=[summary]", "--probe.seed=7")
+    assert sorted(counted.modes) == ["continuous", "tokens"]
+
+
+def test_probe_key_names_every_input_of_the_probe():
+    import torch
+
+    from lerobot_salt.analysis.probes import ProbeConfig, ProbeInputs
+    from lerobot_salt.analysis.report import probe_key
+
+    g = torch.Generator().manual_seed(0)
+    ids = torch.randint(0, 9, (6, 5), generator=g)
+    mask = torch.ones(6, 5, dtype=torch.bool)
+    mask[0, 3:] = False
+    inputs = ProbeInputs(ids, None, torch.zeros(6, 5, dtype=torch.long), mask)
+    y, classes, cfg = np.array([0, 1, 0, 1, 0, 1]), ["a", "b"], ProbeConfig()
+    key = probe_key(inputs, y, classes, cfg)
+    assert probe_key(ProbeInputs(ids.clone(), None, inputs.slot.clone(), mask.clone()), y.copy(), list(classes),
+                     ProbeConfig()) == key  # equal content, other objects: the same probe  # fmt: skip
+    other_ids = ids.clone()
+    other_ids[2, 1] += 1
+    pad = torch.zeros(6, 1, dtype=torch.long)  # one more padded column (a wider position table)
+    wider = ProbeInputs(torch.cat([ids, pad], 1), None, torch.cat([inputs.slot, pad], 1),
+                        torch.cat([mask, pad.bool()], 1))  # fmt: skip
+    changed = [
+        probe_key(ProbeInputs(other_ids, None, inputs.slot, mask), y, classes, cfg),
+        probe_key(ProbeInputs(None, ids[..., None].float(), inputs.slot, mask), y, classes, cfg),
+        probe_key(wider, y, classes, cfg),
+        probe_key(inputs, y[::-1].copy(), classes, cfg),
+        probe_key(inputs, y, ["a", "c"], cfg),
+        probe_key(inputs, y, classes, ProbeConfig(seed=43)),
+        probe_key(inputs, y, classes, ProbeConfig(length_bucketing=True)),
+        probe_key(inputs, y, classes, ProbeConfig(preset="paper")),
+    ]
+    assert len({key, *changed}) == 1 + len(changed)
+
+
+def test_probe_workers_follow_the_thread_policy(monkeypatch):
+    import torch
+
+    from lerobot_salt import threads
+    from lerobot_salt.analysis.report import probe_workers
+
+    monkeypatch.setattr(threads, "free_cores", lambda: (2, "2 usable cores, load 0.00 -> 2 free"))
+    threads_before = torch.get_num_threads()
+    try:
+        torch.set_num_threads(1)
+        assert probe_workers(None)[0] == 2 and probe_workers(0)[0] == 2  # one single-threaded probe per core
+        assert probe_workers(3) == (3, "--probe_workers")
+        torch.set_num_threads(2)
+        assert probe_workers(None)[0] == 1  # two threads each: one process fills both cores
+        monkeypatch.setattr(threads, "free_cores", lambda: (1, "2 usable cores, load 1.40 -> 1 free"))
+        torch.set_num_threads(1)
+        assert probe_workers(None)[0] == 1  # another job holds a core: the probes run one at a time
+    finally:
+        torch.set_num_threads(threads_before)
+
+
+@pytest.mark.slow
+def test_probes_in_worker_processes_equal_the_probes_in_this_one():
+    import dataclasses
+
+    import torch
+
+    from lerobot_salt.analysis.probes import ProbeConfig, ProbeInputs, run_probe
+    from lerobot_salt.analysis.report import ProbeJob, run_probe_jobs
+
+    g = torch.Generator().manual_seed(0)
+    y = np.repeat([0, 1, 2], 6)
+    lengths = torch.randint(3, 12, (18,), generator=g)
+    mask = torch.arange(12)[None] < lengths[:, None]
+    ids = torch.where(mask, torch.randint(0, 20, (18, 12), generator=g) + torch.as_tensor(y)[:, None], 0)
+    inputs = ProbeInputs(ids, None, torch.zeros_like(ids), mask)
+    small = {"d_model": 8, "num_heads": 2, "num_layers": 1, "max_epochs": 3, "num_folds": 3}
+    jobs = {
+        "a": ProbeJob(inputs, ProbeConfig(**small), "tokens"),
+        "b": ProbeJob(inputs, ProbeConfig(**small, length_bucketing=True), "tokens"),
+        "c": ProbeJob(inputs, ProbeConfig(**small, seed=5), "tokens"),
+    }
+    classes = ["x", "y", "z"]
+    torch.set_num_threads(1)
+    pooled = dict(run_probe_jobs(jobs, y, classes, workers=2))
+    assert sorted(pooled) == ["a", "b", "c"]
+    for key, job in jobs.items():
+        here = run_probe(job.inputs, y, classes, job.cfg, mode=job.mode, progress=False)
+        assert dataclasses.asdict(pooled[key]) == dataclasses.asdict(here)
 
 
 # ================================================================================================ signatures
