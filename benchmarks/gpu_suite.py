@@ -9,8 +9,12 @@ Three stages, on the code paths of the other benchmarks and on the random-weight
 2. ``policy``: ``salt_minivla`` training steps (towers fine-tuned, as miniVLA; bf16 autocast) and per-chunk
    decode latency for Bin, FAST and VQ-VAE (``bench_policy.bench_one`` via ``real_shapes.policy_stage``),
    with the CUDA allocator's peak;
-3. ``simpler``: one SimplerEnv episode rendered on the GPU (``bench_simpler.time_task``; the physics stays on
-   ManiSkill's CPU backend, which is what ``lerobot_salt.envs.simpler`` builds).
+3. ``simpler``: SimplerEnv episodes on ManiSkill's GPU simulation (``--simpler_sim_backend=gpu``, the default):
+   ``simpler_num_envs`` episodes at once in one batched ManiSkill env, the env ``lerobot-eval
+   --env.sim_backend=gpu --eval.batch_size=N`` steps (``SimplerWidowXBatchedEnv``): build, reset, batch steps/s
+   and env steps/s, each episode's final-step success; with ``simpler_compare_cpu`` also one episode of the
+   default CPU-physics env with the same renderer (``bench_simpler.time_task``), for the ratio.
+   ``--simpler_sim_backend=cpu`` runs only the latter.
 
 On a GPU machine::
 
@@ -20,6 +24,9 @@ On a GPU machine::
 The same code runs at test size on a CPU (``tests/benchmarks/test_real_shapes.py`` runs it)::
 
     .venv/bin/python benchmarks/gpu_suite.py --shapes=tiny --device=cpu --dtype=float32 --stages=[salt,policy]
+
+and its ``simpler`` stage runs on a CPU against a stand-in batched ManiSkill env in
+``tests/envs/test_simpler_gpu.py`` (the GPU sim itself needs CUDA).
 
 Writes ``<output_dir>/gpu_suite.json`` and ``.md`` (the policy and SALT parts in ``real_shapes.py``'s table),
 with each stage's wall time; it warns when the whole suite passed 10 minutes. No GPU figure has been measured
@@ -66,25 +73,115 @@ class GpuSuiteConfig(real_shapes.RealShapesConfig):
     simpler_episodes: int = 1
     render_backend: str = "gpu"
     asset_dir: str | None = None
+    # Physics of the SimplerEnv stage: "gpu" / "physx_cuda" (simpler_episodes batches of simpler_num_envs
+    # episodes in one ManiSkill env) or "cpu" (one env, the default lerobot-eval path); with a GPU backend,
+    # simpler_compare_cpu also times simpler_episodes episodes of the CPU-physics env.
+    simpler_sim_backend: str = "gpu"
+    simpler_num_envs: int = 8
+    simpler_compare_cpu: bool = True
 
     def __post_init__(self) -> None:
         unknown = [s for s in self.stages if s not in STAGES]
         if unknown:
             raise ValueError(f"unknown stages {unknown}; choose from {list(STAGES)}")
+        from lerobot_salt.envs.simpler import check_sim_backend
+
+        check_sim_backend(self.simpler_sim_backend, need_cuda=False)
+        if self.simpler_num_envs < 1:
+            raise ValueError(f"simpler_num_envs must be >= 1, got {self.simpler_num_envs}")
+
+
+def batched_episodes(cfg: GpuSuiteConfig) -> dict:
+    """``simpler_episodes`` batches of ``simpler_num_envs`` zero-motion episodes in one batched ManiSkill env.
+
+    The env is lerobot-eval's with ``--env.sim_backend=<simpler_sim_backend> --eval.batch_size=<num_envs>``;
+    batch ``b`` is seeded ``seed + b * num_envs + i`` per sub-env, as lerobot-eval seeds it, and plays the
+    schedule's episode ids. Times: the build with the first reset, then per batch the reset and the steps.
+    """
+    import numpy as np
+
+    from lerobot_salt.envs.simpler import SimplerWidowXBatchedEnv
+
+    n = cfg.simpler_num_envs
+    env = SimplerWidowXBatchedEnv(
+        cfg.simpler_task, num_envs=n, sim_backend=cfg.simpler_sim_backend,
+        render_backend=cfg.render_backend, asset_dir=cfg.asset_dir,
+    )  # fmt: skip
+    start = time.perf_counter()
+    env.reset(options={"episode_id": 0})  # the ManiSkill build (+ GPU PhysX and renderer start-up)
+    build_s = time.perf_counter() - start
+    action = np.tile(np.array([0, 0, 0, 0, 0, 0, 1.0], dtype=np.float32), (n, 1))  # still, gripper open
+    reset_s = step_s = 0.0
+    steps, episode_ids, final = 0, [], []
+    for batch in range(cfg.simpler_episodes):
+        start = time.perf_counter()
+        _, info = env.reset(seed=cfg.seed + batch * n)
+        reset_s += time.perf_counter() - start
+        episode_ids += info["episode_id"].tolist()
+        truncated = np.zeros(n, dtype=bool)
+        start = time.perf_counter()
+        while not truncated.all():
+            _, _, _, truncated, info = env.step(action)
+            steps += 1
+        step_s += time.perf_counter() - start
+        final += info["final_step_success"].tolist()
+    env.close()
+    return {
+        "task": cfg.simpler_task, "sim_backend": cfg.simpler_sim_backend, "num_envs": n,
+        "episodes": n * cfg.simpler_episodes, "episode_ids": episode_ids, "final_step_success": final,
+        "build_s": build_s, "reset_s": reset_s / cfg.simpler_episodes, "batch_steps_per_s": steps / step_s,
+        "env_steps_per_s": n * steps / step_s, "batch_s": (reset_s + step_s) / cfg.simpler_episodes,
+    }  # fmt: skip
 
 
 def simpler_stage(cfg: GpuSuiteConfig) -> dict:
-    """``bench_simpler.time_task`` on one task: env build, reset and steps/s with the chosen renderer."""
-    import bench_simpler
+    """The SimplerEnv figures: ``gpu_sim`` (:func:`batched_episodes`) and/or ``cpu_sim`` (one env per process).
+
+    ``cpu_sim`` is ``bench_simpler.time_task`` on the default CPU-physics env with the chosen renderer: env
+    build, reset and steps/s. It runs when ``simpler_sim_backend`` is "cpu", or beside a GPU backend with
+    ``simpler_compare_cpu``; ``gpu_vs_cpu_env_steps`` is then the ratio of the two env-step rates.
+    """
     import numpy as np
 
-    bcfg = bench_simpler.BenchConfig(
-        task=cfg.simpler_task,
-        episodes=cfg.simpler_episodes,
-        render_backend=cfg.render_backend,
-        asset_dir=cfg.asset_dir,
-    )
-    return bench_simpler.time_task(cfg.simpler_task, bcfg, np.random.default_rng(cfg.seed))
+    out: dict = {"gpu_sim": None, "cpu_sim": None}
+    # The CPU-physics env first: ManiSkill's GPU env turns PhysX's GPU mode on for the rest of the process.
+    if cfg.simpler_sim_backend == "cpu" or cfg.simpler_compare_cpu:
+        import bench_simpler
+
+        bcfg = bench_simpler.BenchConfig(
+            task=cfg.simpler_task,
+            episodes=cfg.simpler_episodes,
+            render_backend=cfg.render_backend,
+            asset_dir=cfg.asset_dir,
+        )
+        out["cpu_sim"] = bench_simpler.time_task(cfg.simpler_task, bcfg, np.random.default_rng(cfg.seed))
+    if cfg.simpler_sim_backend != "cpu":
+        out["gpu_sim"] = batched_episodes(cfg)
+    if out["gpu_sim"] and out["cpu_sim"]:
+        out["gpu_vs_cpu_env_steps"] = out["gpu_sim"]["env_steps_per_s"] / out["cpu_sim"]["steps_per_s"]
+    return out
+
+
+def simpler_lines(sim: dict | None, render: str) -> list[str]:
+    """The SimplerEnv stage's Markdown lines (none when the stage did not run)."""
+    sim, lines = sim or {}, []
+    gpu, cpu = sim.get("gpu_sim"), sim.get("cpu_sim")
+    if gpu:
+        lines.append(
+            f"SimplerEnv {gpu['task']} on {gpu['sim_backend']} physics ({render} render), {gpu['num_envs']} "
+            f"episodes in one env: build {gpu['build_s']:.1f} s, reset {gpu['reset_s']:.2f} s, "
+            f"{gpu['batch_steps_per_s']:.1f} batch steps/s = {gpu['env_steps_per_s']:.1f} env steps/s, "
+            f"{gpu['batch_s']:.1f} s per batch; final-step successes {sum(gpu['final_step_success'])}/"
+            f"{gpu['episodes']} (zero motion)."
+        )
+    if cpu:
+        lines.append(
+            f"SimplerEnv {cpu['task']} on cpu physics ({render} render), one env: build {cpu['build_s']:.1f} s, "
+            f"{cpu['steps_per_s']:.1f} steps/s, {cpu['episode_s']:.1f} s/episode."
+        )
+    if "gpu_vs_cpu_env_steps" in sim:
+        lines.append(f"GPU vs CPU physics: {sim['gpu_vs_cpu_env_steps']:.1f}x the env steps/s.")
+    return lines
 
 
 def markdown(result: dict) -> str:
@@ -94,12 +191,7 @@ def markdown(result: dict) -> str:
     if salt and "mfu" in salt:
         mfu = f"{100 * salt['mfu']:.1f}%" if salt["mfu"] is not None else "n/a (GPU not in PEAK_BF16_TFLOPS)"
         lines.append(f"SALT LM: {salt['model_tflops_per_s']:.1f} model TFLOP/s on {salt['gpu']}, MFU {mfu}.")
-    sim = result.get("simpler")
-    if sim:
-        lines.append(
-            f"SimplerEnv {sim['task']} ({result['config']['render_backend']} render): build {sim['build_s']:.1f} s, "
-            f"{sim['steps_per_s']:.1f} steps/s, {sim['episode_s']:.1f} s/episode."
-        )
+    lines += simpler_lines(result.get("simpler"), result["config"]["render_backend"])
     lines.append(
         "Stage wall times: " + ", ".join(f"{k} {v:.0f} s" for k, v in result["stage_wall_s"].items())
         + f"; total {result['total_wall_s']:.0f} s."

@@ -30,6 +30,8 @@ One concern per module:
 - ``maniskill.py``: building a task's ManiSkill3 env (and the fix of its class-level greenscreen state);
 - ``env.py``: :class:`SimplerWidowXEnv` and the vector envs lerobot-eval steps (episode schedule:
   :mod:`lerobot_salt.envs.rollouts`);
+- ``batched.py``: :class:`SimplerWidowXBatchedEnv`, ManiSkill's GPU simulation (``--env.sim_backend=gpu``):
+  ``--eval.batch_size`` episodes in one ManiSkill env, presented to lerobot-eval as the CPU vector env;
 - ``config.py``: :class:`SimplerWidowXEnvConfig`, registered as ``simpler_widowx`` when this package is
   imported.
 
@@ -42,6 +44,12 @@ from lerobot_salt.envs.simpler.assets import (
     asset_source,
     check_assets,
     resolve_asset_root,
+)
+from lerobot_salt.envs.simpler.batched import (
+    GPU_SIM_BACKENDS,
+    SIM_BACKENDS,
+    SimplerWidowXBatchedEnv,
+    check_sim_backend,
 )
 from lerobot_salt.envs.simpler.config import SimplerWidowXEnvConfig
 from lerobot_salt.envs.simpler.conversions import (
@@ -85,18 +93,22 @@ __all__ = [
     "CONTROL_FPS",
     "FINGER_CLOSED",
     "FINGER_OPEN",
+    "GPU_SIM_BACKENDS",
     "GRIPPER_OPEN_THRESHOLD",
     "MANISKILL_VERSION",
     "SIMPLER_TASKS",
+    "SIM_BACKENDS",
     "SimplerAssetsError",
     "SimplerRenderError",
     "SimplerTask",
+    "SimplerWidowXBatchedEnv",
     "SimplerWidowXEnv",
     "SimplerWidowXEnvConfig",
     "asset_source",
     "bridge_state_from_ee_pose",
     "bridge_to_maniskill_action",
     "check_assets",
+    "check_sim_backend",
     "create_simpler_envs",
     "episode_schedule",
     "euler_sxyz_to_matrix",

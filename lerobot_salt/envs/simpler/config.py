@@ -10,6 +10,7 @@ from lerobot.configs import FeatureType, PolicyFeature
 from lerobot.envs.configs import EnvConfig
 from lerobot.utils.constants import ACTION, OBS_IMAGES, OBS_STATE
 
+from lerobot_salt.envs.simpler.batched import check_sim_backend
 from lerobot_salt.envs.simpler.env import create_simpler_envs
 from lerobot_salt.envs.simpler.tasks import CONTROL_FPS, resolve_tasks
 
@@ -43,6 +44,9 @@ class SimplerWidowXEnvConfig(EnvConfig):
     asset_dir: str | None = None
     # Renderer: "auto" (GPU when torch sees CUDA, else CPU through Mesa lavapipe), "cpu" or "gpu".
     render_backend: str = "auto"
+    # Physics: "cpu" (ManiSkill's CPU PhysX, one env per sub-env of lerobot-eval's vector env), or "gpu" /
+    # "physx_cuda" (ManiSkill's GPU PhysX: one env of --eval.batch_size sub-envs per task; needs CUDA).
+    sim_backend: str = "cpu"
     features: dict[str, PolicyFeature] = field(default_factory=dict)
     features_map: dict[str, str] = field(default_factory=dict)
 
@@ -59,6 +63,7 @@ class SimplerWidowXEnvConfig(EnvConfig):
             )
         if self.render_backend not in ("auto", "cpu", "gpu"):
             raise ValueError(f"render_backend must be 'auto', 'cpu' or 'gpu', got '{self.render_backend}'")
+        check_sim_backend(self.sim_backend, need_cuda=False)  # CUDA is checked when the envs are built
         pixels = f"pixels/{self.image_key}"
         self.features = {
             ACTION: PolicyFeature(type=FeatureType.ACTION, shape=(7,)),
@@ -90,5 +95,7 @@ class SimplerWidowXEnvConfig(EnvConfig):
     def create_envs(
         self, n_envs: int, use_async_envs: bool = False
     ) -> dict[str, dict[int, gym.vector.VectorEnv]]:
-        """``{task: {0: vector env}}`` for every selected task."""
-        return create_simpler_envs(self.task_names, n_envs, use_async_envs, **self.gym_kwargs)
+        """``{task: {0: vector env}}`` for every selected task (one batched ManiSkill env each on a GPU sim)."""
+        return create_simpler_envs(
+            self.task_names, n_envs, use_async_envs, sim_backend=self.sim_backend, **self.gym_kwargs
+        )

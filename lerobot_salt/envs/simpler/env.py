@@ -12,6 +12,7 @@ from gymnasium import spaces
 
 from lerobot_salt.envs.rollouts import next_episode, vector_env
 from lerobot_salt.envs.simpler.assets import check_assets, resolve_asset_root
+from lerobot_salt.envs.simpler.batched import GPU_SIM_BACKENDS, SimplerWidowXBatchedEnv, check_sim_backend
 from lerobot_salt.envs.simpler.conversions import (
     BRIDGE_ACTION_HIGH,
     BRIDGE_ACTION_LOW,
@@ -158,19 +159,30 @@ def create_simpler_envs(
     tasks: list[str],
     n_envs: int = 1,
     use_async_envs: bool = False,
+    sim_backend: str = "cpu",
     **env_kwargs: Any,
 ) -> dict[str, dict[int, gym.vector.VectorEnv]]:
     """One vector env of ``n_envs`` envs per task, as ``{task: {0: vector env}}`` (lerobot-eval's layout).
 
     Assets are checked here, before lerobot-eval loads the policy. Async vector envs (one process per env)
-    are created lazily, one task at a time, through lerobot's ``_LazyAsyncVectorEnv``.
+    are created lazily, one task at a time, through lerobot's ``_LazyAsyncVectorEnv``. With a GPU
+    ``sim_backend`` ("gpu" / "physx_cuda") each task's vector env is one ManiSkill env of ``n_envs`` sub-envs
+    instead (:class:`~lerobot_salt.envs.simpler.batched.SimplerWidowXBatchedEnv`, built on its first reset;
+    ``use_async_envs`` does not apply); CUDA is checked here.
     """
     if n_envs < 1:
         raise ValueError(f"n_envs must be >= 1, got {n_envs}")
+    check_sim_backend(sim_backend)
     asset_root = resolve_asset_root(env_kwargs.get("asset_dir"))
     for task in tasks:
         check_assets(task, asset_root)
     out: dict[str, dict[int, gym.vector.VectorEnv]] = {}
+    if sim_backend in GPU_SIM_BACKENDS:
+        for task in tasks:
+            out[task] = {
+                0: SimplerWidowXBatchedEnv(task, num_envs=n_envs, sim_backend=sim_backend, **env_kwargs)
+            }
+        return out
     for task in tasks:
         fns = [
             partial(SimplerWidowXEnv, task, env_index=i, num_envs=n_envs, **env_kwargs) for i in range(n_envs)

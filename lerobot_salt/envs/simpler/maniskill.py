@@ -42,8 +42,19 @@ def _point_maniskill_at(asset_root: Path) -> None:
 _MAKE_LOCK = threading.Lock()
 
 
-def make_maniskill_env(task: str, asset_root: Path, render_backend: str, max_episode_steps: int) -> gym.Env:
-    """Build the ManiSkill3 env of a task (CPU physics, one env), after checking its assets.
+def make_maniskill_env(
+    task: str,
+    asset_root: Path,
+    render_backend: str,
+    max_episode_steps: int,
+    *,
+    num_envs: int = 1,
+    sim_backend: str = "cpu",
+) -> gym.Env:
+    """Build the ManiSkill3 env of a task after checking its assets: CPU physics and one env by default.
+
+    ``sim_backend="physx_cuda"`` with ``num_envs=N`` builds ManiSkill's batched GPU env instead (one env of
+    ``N`` sub-envs, :mod:`lerobot_salt.envs.simpler.batched`).
 
     ManiSkill3 3.0.1 keeps two greenscreen containers at class level (``BaseDigitalTwinEnv``): the background
     photo per camera and the objects kept in front of it. A second bridge env in the same process overwrites
@@ -72,8 +83,8 @@ def make_maniskill_env(task: str, asset_root: Path, render_backend: str, max_epi
             env = gym.make(
                 SIMPLER_TASKS[task].env_id,
                 obs_mode="rgb+segmentation",
-                num_envs=1,
-                sim_backend="cpu",
+                num_envs=num_envs,
+                sim_backend=sim_backend,
                 render_backend=backend,
                 max_episode_steps=max_episode_steps,
             )
