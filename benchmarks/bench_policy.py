@@ -283,6 +283,8 @@ def bench_one(
         "tokenizer": kind,
         "vocab": tok.vocab_size,
         "tokens_per_chunk": float(tok.tokens_per_chunk),
+        # The tokenizer's declared stop rule, not its family name: a variable number of ids per chunk (FAST).
+        "variable_length": tok.stop_rule is not None,
         "lm_steps_per_chunk": statistics.mean(steps),
         "latency_ms": 1e3 * statistics.median(latencies),
         "train_step_ms": 1e3 * statistics.median(step_times),
@@ -327,7 +329,7 @@ def markdown(rows: list[dict], cfg: BenchConfig) -> str:
             f"Fit over the fixed-length rows: latency = {prefix:.1f} ms (patches + prompt) + {step:.2f} ms per LM step.",
         ]
         for r in rows:
-            if r["tokenizer"] == "fast":
+            if r["variable_length"]:
                 lines.append(
                     f"FAST at its data rate ({r['tokens_per_chunk']:.1f} tokens/chunk) would take "
                     f"{prefix + step * r['tokens_per_chunk']:.1f} ms; the policy measured here emitted "
@@ -338,9 +340,7 @@ def markdown(rows: list[dict], cfg: BenchConfig) -> str:
 
 def per_step_cost(rows: list[dict]) -> tuple[float, float] | None:
     """Least-squares ``latency = prefix + step * LM steps`` over the fixed-length tokenizers (Bin, VQ-VAE)."""
-    pts = [
-        (r["lm_steps_per_chunk"], r["latency_ms"]) for r in rows if r["tokenizer"] in ("bin", "vqvae", "salt")
-    ]
+    pts = [(r["lm_steps_per_chunk"], r["latency_ms"]) for r in rows if not r["variable_length"]]
     if len({x for x, _ in pts}) < 2:
         return None
     mx, my = statistics.mean(x for x, _ in pts), statistics.mean(y for _, y in pts)

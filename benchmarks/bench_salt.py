@@ -112,9 +112,8 @@ def lm_flops(lm, inputs, n_targets: int) -> float:
 def run_mode(args) -> dict:
     from lerobot_salt.lm.soft_prefix import build_prefixed_inputs, load_frozen_lm
     from lerobot_salt.tokenizers import compute_action_stats
-    from lerobot_salt.tokenizers.alignment import AlignConfig, SaltConfig, SaltObjective
     from lerobot_salt.tokenizers.chunking import collate_episodes
-    from lerobot_salt.tokenizers.vqvae import ReconstructionObjective, VQVAETokenizer
+    from lerobot_salt.tokenizers.salt import AlignConfig, SaltConfig, SaltObjective
 
     torch.set_num_threads(args.threads)
     device = torch.device(args.device)
@@ -126,13 +125,13 @@ def run_mode(args) -> dict:
         align=AlignConfig(lm=args.lm_dir, dtype="bfloat16" if args.qwen05b_shape else "auto"),
     )
     torch.manual_seed(0)
-    tok = VQVAETokenizer(cfg.vqvae_config(), stats)
+    tok = cfg.vqvae_config().build(stats)
     if args.only == "salt":
         dtype = "bfloat16" if args.qwen05b_shape else "auto"
         lm, text_tok = load_frozen_lm(args.lm_dir, dtype, device)
         objective = SaltObjective(tok, cfg.align, lm, text_tok)
     else:
-        objective = ReconstructionObjective(tok)
+        objective = cfg.vqvae_config().make_objective(tok, episodes)  # the VQ-VAE's own objective
     objective.to(device).train()
     params = [p for p in objective.parameters() if p.requires_grad]
     opt = torch.optim.AdamW(params, lr=1e-3)
@@ -180,7 +179,7 @@ def run_mode(args) -> dict:
         with torch.no_grad():
             for b in timed:
                 b = b.to(device)
-                from lerobot_salt.tokenizers.alignment import prefix_slots
+                from lerobot_salt.tokenizers.salt import prefix_slots
 
                 index, mask, _ = prefix_slots(b, cfg.align.max_chunks)
                 tgt = objective.frozen.targets(b.tasks)

@@ -23,7 +23,7 @@ import draccus
 import numpy as np
 import torch
 
-from lerobot_salt.tokenizers import ActionTokenizer, BinConfig, BinTokenizer, FastConfig, FastTokenizer
+from lerobot_salt.tokenizers import ActionTokenizer, BinConfig, FastConfig, VQVAEConfig
 from lerobot_salt.tokenizers.chunking import collate_episodes, load_episodes, split_episodes
 from lerobot_salt.tokenizers.normalization import compute_action_stats
 from lerobot_salt.tokenizers.training import (
@@ -32,7 +32,6 @@ from lerobot_salt.tokenizers.training import (
     evaluate_reconstruction,
     run,
 )
-from lerobot_salt.tokenizers.vqvae import VQVAEConfig
 
 logger = logging.getLogger("bench_tokenizers")
 
@@ -151,10 +150,8 @@ def main(cfg: BenchConfig) -> list[dict]:
     held = collate_episodes(val, stats, 8)
     logger.info("%d train / %d held-out episodes, %d held-out chunks", len(train), len(val), held.num_chunks)
 
-    rows = [score("bin (256 bins)", BinTokenizer(BinConfig(), stats).fit(train_chunks), held, cfg)]
-    fast = FastTokenizer(FastConfig(target_tokens_per_chunk=cfg.fast_tokens_per_chunk), stats).fit(
-        train_chunks
-    )
+    rows = [score("bin (256 bins)", BinConfig().build(stats).fit(train_chunks), held, cfg)]
+    fast = FastConfig(target_tokens_per_chunk=cfg.fast_tokens_per_chunk).build(stats).fit(train_chunks)
     rows.append(score(f"fast (rate-matched ~{cfg.fast_tokens_per_chunk:g} tokens)", fast, held, cfg))
     with tempfile.TemporaryDirectory(prefix="bench_vqvae_") as work:
         for d in cfg.latent_dims:

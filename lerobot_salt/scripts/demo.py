@@ -100,7 +100,7 @@ from lerobot_salt.lm.builder import BUILD_INFO_NAME, LMPretrainConfig, ensure_in
 from lerobot_salt.policies.salt_minivla.backbones import build_tiny_vision_towers
 from lerobot_salt.threads import configure_threads
 from lerobot_salt.tokenizers import BinConfig, FastConfig, VQVAEConfig
-from lerobot_salt.tokenizers.alignment import AlignConfig, SaltConfig
+from lerobot_salt.tokenizers.salt import AlignConfig, SaltConfig
 from lerobot_salt.tokenizers.training import (
     METRICS_FILE,
     TOKENIZER_DIR,

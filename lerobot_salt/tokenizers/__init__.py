@@ -3,7 +3,10 @@
 SALT is a VQ-VAE trained with the language-alignment objective; it saves and loads as a VQ-VAE.
 """
 
-from lerobot_salt.tokenizers.alignment import SaltConfig  # noqa: F401  (registers "salt" and its objective)
+# First, as before the move: the registry (and the CLI's list of types) keeps its order vqvae, salt, bin, fast.
+from lerobot_salt.tokenizers.salt import SaltConfig  # noqa: F401  (registers "salt" and its objective)
+
+# isort: split
 from lerobot_salt.tokenizers.base import (
     ActionTokenizer,
     Decoded,
@@ -16,7 +19,7 @@ from lerobot_salt.tokenizers.base import (
 )
 from lerobot_salt.tokenizers.bin import BinConfig, BinTokenizer
 from lerobot_salt.tokenizers.fast import FastConfig, FastTokenizer
-from lerobot_salt.tokenizers.fast_interop import LeRobotFastConfig  # noqa: F401  (registers "fast_lerobot")
+from lerobot_salt.tokenizers.fast.interop import LeRobotFastConfig  # noqa: F401  (registers "fast_lerobot")
 from lerobot_salt.tokenizers.normalization import ActionStats, compute_action_stats
 from lerobot_salt.tokenizers.vqvae import VQVAEConfig, VQVAETokenizer
 

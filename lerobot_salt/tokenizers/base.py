@@ -32,6 +32,8 @@ know about a family is declared here, never found by testing a family's class or
 - the ids allowed at each position: :attr:`ActionTokenizer.codebook_per_position` (position ``j``'s ids index
   its own codebook, as residual-VQ groups do) and :attr:`ActionTokenizer.stop_rule` (None for a fixed
   number of ids per chunk; else the budget each id spends, FAST's coefficients);
+- another library's artifact: :meth:`TokenizerConfig.foreign_artifact_error` names a directory a family
+  recognises but ``from_pretrained`` cannot read (LeRobot's FAST processor) and how to convert it;
 - the fallback for an invalid decode: :meth:`ActionTokenizer.decode` takes the previously executed action
   for every family (``prev_action``), and :meth:`ActionTokenizer.fallback_chunk` says what an invalid row
   holds instead of its best-effort reconstruction (None: keep that).
@@ -277,6 +279,16 @@ class TokenizerConfig(draccus.ChoiceRegistry):
     def artifact_config(self) -> TokenizerConfig:
         """The config a saved artifact records (SALT: its plain VQ-VAE config; every other family: itself)."""
         return self
+
+    @classmethod
+    def foreign_artifact_error(cls, directory: Path, name: str | os.PathLike) -> str | None:
+        """Capability: the one-line error for a directory in another library's format that this family knows.
+
+        ``directory`` (given as ``name``) holds this family's artifact in a format
+        :meth:`ActionTokenizer.from_pretrained` cannot read (FAST (LeRobot format): a LeRobot / openpi
+        processor directory); the error says how to convert it. None: not such a directory.
+        """
+        return None
 
 
 def get_tokenizer_class(name: str) -> type[ActionTokenizer]:
@@ -744,11 +756,11 @@ class ActionTokenizer(nn.Module, abc.ABC):
         hashes = raw.pop(HASH_KEY, None) if isinstance(raw, dict) else None
         if isinstance(raw, dict):
             raw.update(config_overrides)
-        if isinstance(raw, dict) and "type" not in raw:
-            from lerobot_salt.tokenizers.fast_interop import foreign_fast_error, is_lerobot_fast_dir
-
-            if is_lerobot_fast_dir(path):  # its tokenizer_config.json is the HF tokenizer's, not ours
-                raise ValueError(foreign_fast_error(pretrained))
+        if isinstance(raw, dict) and "type" not in raw:  # another library's artifact a family can name?
+            for config_cls in TokenizerConfig.get_known_choices().values():
+                foreign = config_cls.foreign_artifact_error(path, pretrained)
+                if foreign:
+                    raise ValueError(foreign)
         tok_cls, _ = split_config(raw, str(cfg_file))
         if cls is not ActionTokenizer and not issubclass(tok_cls, cls):
             raise TypeError(f"{pretrained} holds a {raw['type']!r} tokenizer, not a {cls.__name__}")
