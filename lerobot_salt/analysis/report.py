@@ -18,9 +18,10 @@ per report: a probe is keyed by a sha256 of everything ``run_probe`` reads (the 
 class names, the probe settings; the torch version and thread count), so the summary's token-id probe of a
 tokenizer and the rate sweep's point of that tokenizer, or the summary's continuous reference and the sweep's,
 are one computation. Each result is also saved as ``sections/probes/<key>.json``, so a resumed or extended
-report reuses it. The probes one call asks for run in ``probe_workers`` processes (auto: the free cores of
-:func:`lerobot_salt.threads.free_cores`), each at the report's torch thread count; a probe's numbers do not
-depend on the process that trains it (every fold model seeds itself). A section that cannot run on the given inputs is recorded as skipped, with the
+report reuses it. The probes one call asks for run side by side in ``probe_workers`` processes (auto: the free
+cores of :func:`lerobot_salt.threads.free_cores` over the torch threads per process), started once per report
+(:func:`probe_pool`: forked when torch runs on one thread), each at the report's torch thread count; a probe's
+numbers do not depend on the process that trains it (every fold model seeds itself). A section that cannot run on the given inputs is recorded as skipped, with the
 reason, and the other sections go on; a skip is not saved as finished, so a rerun tries that section again.
 
 Bad input: no ``meta/verb_labels.json`` (the error says to run ``lerobot-salt-label-verbs``); classes with fewer
@@ -159,6 +160,8 @@ class ReportData:
     probe_dir: Path | None = None
     probe_results: dict[str, ProbeResult] = field(default_factory=dict)
     probe_workers: int = 1
+    # The worker processes (started by the first call that needs them, kept for the report: close_pool).
+    pool: Any = None
 
     def load_part(self, name: str) -> dict[str, Any] | None:
         """The part ``name`` saved by an earlier run of the running section with the same inputs, else None."""
@@ -214,13 +217,22 @@ class ReportData:
                 self.probe_results[key] = saved
             else:
                 todo[key] = job
-        for key, res in run_probe_jobs(todo, self.labels, self.classes, self.probe_workers, desc):
+        if len(todo) > 1 and self.probe_workers > 1 and self.pool is None:
+            self.pool = probe_pool(self.probe_workers)
+        pool = self.pool if len(todo) > 1 else None
+        for key, res in run_probe_jobs(todo, self.labels, self.classes, pool, desc):
             self.probe_results[key] = res
             if self.probe_dir is not None:
                 atomic_write_json(self.probe_dir / f"{key}.json", {"key": key, "result": res.to_dict()})
         return [
             dataclasses.replace(self.probe_results[k], mode=j.mode) for k, j in zip(keys, jobs, strict=True)
         ]
+
+    def close_pool(self) -> None:
+        """Stop the probe worker processes (if any were started)."""
+        if self.pool is not None:
+            self.pool.shutdown()
+            self.pool = None
 
     def _load_probe(self, key: str) -> ProbeResult | None:
         if self.probe_dir is None:
@@ -280,37 +292,53 @@ def probe_key(inputs: ProbeInputs, labels: np.ndarray, classes: Sequence[str], c
     return h.hexdigest()
 
 
-def _probe_worker(job: ProbeJob, labels: np.ndarray, classes: list[str], threads: int) -> ProbeResult:
-    """A worker process's probe (spawned: the report's torch thread count, no progress bars)."""
-    torch.set_num_threads(threads)
+def _probe_worker(job: ProbeJob, labels: np.ndarray, classes: list[str]) -> ProbeResult:
+    """A worker process's probe (no progress bars)."""
     return probe_lib.run_probe(job.inputs, labels, classes, job.cfg, mode=job.mode, progress=False)
 
 
-def run_probe_jobs(
-    jobs: dict[str, ProbeJob], labels: np.ndarray, classes: Sequence[str], workers: int, desc: str = "probes"
-):
-    """Yield ``(key, run_probe result)`` of each job, trained here (``workers`` <= 1) or in worker processes.
+def _init_worker(threads: int) -> None:
+    torch.set_num_threads(threads)
 
-    Workers are spawned (no forked torch state), each at this process's torch thread count; the jobs are handed
-    out longest first (by total real positions) so that the long probes do not come last.
+
+def probe_pool(workers: int):
+    """``workers`` processes for :func:`run_probe_jobs`, each at this process's torch thread count.
+
+    Forked when this process runs torch on one thread (no OpenMP pool to inherit; a spawned worker would
+    import the whole package again, ~17 CPU s each on this project's machine), else spawned.
+    """
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    threads = torch.get_num_threads()
+    method = "fork" if threads == 1 and "fork" in multiprocessing.get_all_start_methods() else "spawn"
+    return ProcessPoolExecutor(
+        workers, mp_context=multiprocessing.get_context(method), initializer=_init_worker, initargs=(threads,)
+    )
+
+
+def run_probe_jobs(
+    jobs: dict[str, ProbeJob], labels: np.ndarray, classes: Sequence[str], pool=None, desc: str = "probes"
+):
+    """Yield ``(key, run_probe result)`` of each job, trained here (``pool`` None) or in ``pool``'s processes.
+
+    With a pool (:func:`probe_pool`) the jobs are handed out longest first (by total real positions), so that
+    the long probes do not come last; the results come in the order they finish.
     """
     if not jobs:
         return
-    workers = min(workers, len(jobs))
-    if workers <= 1:
+    if pool is None:
         for key, job in tqdm(jobs.items(), desc=desc, unit="probe"):
             yield key, probe_lib.run_probe(job.inputs, labels, list(classes), job.cfg, mode=job.mode)
         return
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor, as_completed
+    from concurrent.futures import as_completed
 
     order = sorted(jobs, key=lambda k: -int(jobs[k].inputs.mask.sum()))
-    threads = torch.get_num_threads()
-    with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
-        futures = {pool.submit(_probe_worker, jobs[k], labels, list(classes), threads): k for k in order}
-        for fut in tqdm(as_completed(futures), total=len(futures), desc=f"{desc} ({workers} processes)",
-                        unit="probe"):  # fmt: skip
-            yield futures[fut], fut.result()
+    futures = {pool.submit(_probe_worker, jobs[k], labels, list(classes)): k for k in order}
+    for fut in tqdm(
+        as_completed(futures), total=len(futures), desc=f"{desc} (worker processes)", unit="probe"
+    ):
+        yield futures[fut], fut.result()
 
 
 def probe_workers(requested: int | None) -> tuple[int, str]:
@@ -515,29 +543,39 @@ def run_sections(
     data.probe_workers, why = probe_workers(options.probe_workers)
     logger.info("probe processes: %d (%s)", data.probe_workers, why)
     out = {}
-    for name in tqdm(chosen, desc="report sections", unit="section"):
-        path = output_dir / "sections" / f"{name}.json"
-        fingerprint = {**data.fingerprint, "section": name, "options": section_options(name, options)}
-        done = _load_done(path, fingerprint)
-        if done is not None:
-            logger.info("section %s: finished earlier (%s), skipped", name, path)
-            out[name] = done
-            continue
-        data.parts_dir = output_dir / "sections" / "parts" / name
-        data.parts_dir.mkdir(parents=True, exist_ok=True)
-        data.parts_fingerprint = fingerprint
-        try:
-            result = {"status": "done", **functions[name](data, options, figures)}
-        except SectionSkippedError as why:
-            logger.warning("section %s skipped: %s", name, why)
-            result = {"status": "skipped", "reason": str(why), "markdown": ""}
-        finally:
-            data.parts_dir = None
-        saved = {"fingerprint": fingerprint, **result}
-        if result["status"] == "done":  # a skipped section is not finished: a rerun tries it again
-            atomic_write_json(path, saved)
-        out[name] = saved
+    try:
+        for name in tqdm(chosen, desc="report sections", unit="section"):
+            out[name] = _run_section(name, data, options, output_dir, functions, figures)
+    finally:
+        data.close_pool()
     return out
+
+
+def _run_section(
+    name: str, data: ReportData, options: ReportOptions, output_dir: Path, functions: dict[str, SectionFn],
+    figures: Path,
+) -> dict[str, Any]:  # fmt: skip
+    """Run (or reuse) one section; returns its saved form."""
+    path = output_dir / "sections" / f"{name}.json"
+    fingerprint = {**data.fingerprint, "section": name, "options": section_options(name, options)}
+    done = _load_done(path, fingerprint)
+    if done is not None:
+        logger.info("section %s: finished earlier (%s), skipped", name, path)
+        return done
+    data.parts_dir = output_dir / "sections" / "parts" / name
+    data.parts_dir.mkdir(parents=True, exist_ok=True)
+    data.parts_fingerprint = fingerprint
+    try:
+        result = {"status": "done", **functions[name](data, options, figures)}
+    except SectionSkippedError as why:
+        logger.warning("section %s skipped: %s", name, why)
+        result = {"status": "skipped", "reason": str(why), "markdown": ""}
+    finally:
+        data.parts_dir = None
+    saved = {"fingerprint": fingerprint, **result}
+    if result["status"] == "done":  # a skipped section is not finished: a rerun tries it again
+        atomic_write_json(path, saved)
+    return saved
 
 
 def render_markdown(data: ReportData, sections: dict[str, dict[str, Any]]) -> str:

@@ -1,6 +1,7 @@
 """lerobot-salt-report: co-occurrence / lookup / McNemar on hand-built cases, the CLI's layout, resume, bad input."""
 
 import json
+import os
 import shutil
 import sys
 
@@ -552,7 +553,7 @@ def test_probes_in_worker_processes_equal_the_probes_in_this_one():
     import torch
 
     from lerobot_salt.analysis.probes import ProbeConfig, ProbeInputs, run_probe
-    from lerobot_salt.analysis.report import ProbeJob, run_probe_jobs
+    from lerobot_salt.analysis.report import ProbeJob, probe_pool, run_probe_jobs
 
     g = torch.Generator().manual_seed(0)
     y = np.repeat([0, 1, 2], 6)
@@ -568,7 +569,12 @@ def test_probes_in_worker_processes_equal_the_probes_in_this_one():
     }
     classes = ["x", "y", "z"]
     torch.set_num_threads(1)
-    pooled = dict(run_probe_jobs(jobs, y, classes, workers=2))
+    pool = probe_pool(2)
+    try:
+        pooled = dict(run_probe_jobs(jobs, y, classes, pool))
+        assert os.getpid() not in {pool.submit(os.getpid).result() for _ in range(4)}  # trained elsewhere
+    finally:
+        pool.shutdown()
     assert sorted(pooled) == ["a", "b", "c"]
     for key, job in jobs.items():
         here = run_probe(job.inputs, y, classes, job.cfg, mode=job.mode, progress=False)
