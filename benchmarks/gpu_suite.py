@@ -9,12 +9,12 @@ Three stages, on the code paths of the other benchmarks and on the random-weight
 2. ``policy``: ``salt_minivla`` training steps (towers fine-tuned, as miniVLA; bf16 autocast) and per-chunk
    decode latency for Bin, FAST and VQ-VAE (``bench_policy.bench_one`` via ``real_shapes.policy_stage``),
    with the CUDA allocator's peak;
-3. ``simpler``: SimplerEnv episodes on ManiSkill's GPU simulation (``--simpler_sim_backend=gpu``, the default):
-   ``simpler_num_envs`` episodes at once in one batched ManiSkill env, the env ``lerobot-eval
-   --env.sim_backend=gpu --eval.batch_size=N`` steps (``SimplerWidowXBatchedEnv``): build, reset, batch steps/s
-   and env steps/s, each episode's final-step success; with ``simpler_compare_cpu`` also one episode of the
-   default CPU-physics env with the same renderer (``bench_simpler.time_task``), for the ratio.
-   ``--simpler_sim_backend=cpu`` runs only the latter.
+3. ``simpler``: SimplerEnv on one task: ``simpler_episodes`` episodes of the default env (ManiSkill's CPU
+   physics, rendered with ``render_backend``; ``bench_simpler.time_task``), and with ManiSkill's GPU physics
+   (``--simpler_sim_backend``: ``auto``, the default, is ``gpu`` when torch sees CUDA) ``simpler_episodes``
+   batches of ``simpler_num_envs`` episodes in one batched ManiSkill env, the env ``lerobot-eval
+   --env.sim_backend=gpu --eval.batch_size=N`` steps (``SimplerWidowXBatchedEnv``): build, reset, batch and
+   env steps/s, each episode's final-step success, and the ratio of env steps/s to the CPU-physics env's.
 
 On a GPU machine::
 
@@ -73,12 +73,10 @@ class GpuSuiteConfig(real_shapes.RealShapesConfig):
     simpler_episodes: int = 1
     render_backend: str = "gpu"
     asset_dir: str | None = None
-    # Physics of the SimplerEnv stage: "gpu" / "physx_cuda" (simpler_episodes batches of simpler_num_envs
-    # episodes in one ManiSkill env) or "cpu" (one env, the default lerobot-eval path); with a GPU backend,
-    # simpler_compare_cpu also times simpler_episodes episodes of the CPU-physics env.
-    simpler_sim_backend: str = "gpu"
+    # GPU physics of the SimplerEnv stage, beside the CPU-physics episodes: "auto" (GPU when torch sees CUDA),
+    # "cpu" (none), "gpu" / "physx_cuda" (needs CUDA): simpler_episodes batches of simpler_num_envs episodes.
+    simpler_sim_backend: str = "auto"
     simpler_num_envs: int = 8
-    simpler_compare_cpu: bool = True
 
     def __post_init__(self) -> None:
         unknown = [s for s in self.stages if s not in STAGES]
@@ -86,15 +84,25 @@ class GpuSuiteConfig(real_shapes.RealShapesConfig):
             raise ValueError(f"unknown stages {unknown}; choose from {list(STAGES)}")
         from lerobot_salt.envs.simpler import check_sim_backend
 
-        check_sim_backend(self.simpler_sim_backend, need_cuda=False)
+        if self.simpler_sim_backend != "auto":  # before the backbones are built: a GPU backend needs CUDA
+            check_sim_backend(
+                self.simpler_sim_backend, need_cuda="simpler" in self.stages, flag="--simpler_sim_backend"
+            )
         if self.simpler_num_envs < 1:
             raise ValueError(f"simpler_num_envs must be >= 1, got {self.simpler_num_envs}")
 
 
-def batched_episodes(cfg: GpuSuiteConfig) -> dict:
+def gpu_sim_backend(cfg: GpuSuiteConfig) -> str | None:
+    """The GPU physics backend the SimplerEnv stage runs, or None (``auto`` without CUDA, or ``cpu``)."""
+    if cfg.simpler_sim_backend == "auto":
+        return "gpu" if torch.cuda.is_available() else None
+    return None if cfg.simpler_sim_backend == "cpu" else cfg.simpler_sim_backend
+
+
+def batched_episodes(cfg: GpuSuiteConfig, sim_backend: str) -> dict:
     """``simpler_episodes`` batches of ``simpler_num_envs`` zero-motion episodes in one batched ManiSkill env.
 
-    The env is lerobot-eval's with ``--env.sim_backend=<simpler_sim_backend> --eval.batch_size=<num_envs>``;
+    The env is lerobot-eval's with ``--env.sim_backend=<sim_backend> --eval.batch_size=<num_envs>``;
     batch ``b`` is seeded ``seed + b * num_envs + i`` per sub-env, as lerobot-eval seeds it, and plays the
     schedule's episode ids. Times: the build with the first reset, then per batch the reset and the steps.
     """
@@ -104,7 +112,7 @@ def batched_episodes(cfg: GpuSuiteConfig) -> dict:
 
     n = cfg.simpler_num_envs
     env = SimplerWidowXBatchedEnv(
-        cfg.simpler_task, num_envs=n, sim_backend=cfg.simpler_sim_backend,
+        cfg.simpler_task, num_envs=n, sim_backend=sim_backend,
         render_backend=cfg.render_backend, asset_dir=cfg.asset_dir,
     )  # fmt: skip
     start = time.perf_counter()
@@ -127,7 +135,7 @@ def batched_episodes(cfg: GpuSuiteConfig) -> dict:
         final += info["final_step_success"].tolist()
     env.close()
     return {
-        "task": cfg.simpler_task, "sim_backend": cfg.simpler_sim_backend, "num_envs": n,
+        "task": cfg.simpler_task, "sim_backend": sim_backend, "num_envs": n,
         "episodes": n * cfg.simpler_episodes, "episode_ids": episode_ids, "final_step_success": final,
         "build_s": build_s, "reset_s": reset_s / cfg.simpler_episodes, "batch_steps_per_s": steps / step_s,
         "env_steps_per_s": n * steps / step_s, "batch_s": (reset_s + step_s) / cfg.simpler_episodes,
@@ -135,37 +143,39 @@ def batched_episodes(cfg: GpuSuiteConfig) -> dict:
 
 
 def simpler_stage(cfg: GpuSuiteConfig) -> dict:
-    """The SimplerEnv figures: ``gpu_sim`` (:func:`batched_episodes`) and/or ``cpu_sim`` (one env per process).
+    """``bench_simpler.time_task`` on the default CPU-physics env, plus ``gpu_sim`` (:func:`batched_episodes`).
 
-    ``cpu_sim`` is ``bench_simpler.time_task`` on the default CPU-physics env with the chosen renderer: env
-    build, reset and steps/s. It runs when ``simpler_sim_backend`` is "cpu", or beside a GPU backend with
-    ``simpler_compare_cpu``; ``gpu_vs_cpu_env_steps`` is then the ratio of the two env-step rates.
+    The CPU-physics figures (env build, reset, steps/s with the chosen renderer) are the result's top level;
+    ``gpu_sim`` is None unless a GPU backend runs (:func:`gpu_sim_backend`), and ``gpu_vs_cpu_env_steps`` is
+    then the ratio of the two env-step rates.
     """
+    import bench_simpler
     import numpy as np
 
-    out: dict = {"gpu_sim": None, "cpu_sim": None}
+    bcfg = bench_simpler.BenchConfig(
+        task=cfg.simpler_task,
+        episodes=cfg.simpler_episodes,
+        render_backend=cfg.render_backend,
+        asset_dir=cfg.asset_dir,
+    )
     # The CPU-physics env first: ManiSkill's GPU env turns PhysX's GPU mode on for the rest of the process.
-    if cfg.simpler_sim_backend == "cpu" or cfg.simpler_compare_cpu:
-        import bench_simpler
-
-        bcfg = bench_simpler.BenchConfig(
-            task=cfg.simpler_task,
-            episodes=cfg.simpler_episodes,
-            render_backend=cfg.render_backend,
-            asset_dir=cfg.asset_dir,
-        )
-        out["cpu_sim"] = bench_simpler.time_task(cfg.simpler_task, bcfg, np.random.default_rng(cfg.seed))
-    if cfg.simpler_sim_backend != "cpu":
-        out["gpu_sim"] = batched_episodes(cfg)
-    if out["gpu_sim"] and out["cpu_sim"]:
-        out["gpu_vs_cpu_env_steps"] = out["gpu_sim"]["env_steps_per_s"] / out["cpu_sim"]["steps_per_s"]
+    out = bench_simpler.time_task(cfg.simpler_task, bcfg, np.random.default_rng(cfg.seed))
+    backend = gpu_sim_backend(cfg)
+    out["gpu_sim"] = batched_episodes(cfg, backend) if backend else None
+    if out["gpu_sim"]:
+        out["gpu_vs_cpu_env_steps"] = out["gpu_sim"]["env_steps_per_s"] / out["steps_per_s"]
     return out
 
 
 def simpler_lines(sim: dict | None, render: str) -> list[str]:
     """The SimplerEnv stage's Markdown lines (none when the stage did not run)."""
-    sim, lines = sim or {}, []
-    gpu, cpu = sim.get("gpu_sim"), sim.get("cpu_sim")
+    if not sim:
+        return []
+    lines = [
+        f"SimplerEnv {sim['task']} on cpu physics ({render} render), one env: build {sim['build_s']:.1f} s, "
+        f"{sim['steps_per_s']:.1f} steps/s, {sim['episode_s']:.1f} s/episode."
+    ]
+    gpu = sim.get("gpu_sim")
     if gpu:
         lines.append(
             f"SimplerEnv {gpu['task']} on {gpu['sim_backend']} physics ({render} render), {gpu['num_envs']} "
@@ -174,12 +184,6 @@ def simpler_lines(sim: dict | None, render: str) -> list[str]:
             f"{gpu['batch_s']:.1f} s per batch; final-step successes {sum(gpu['final_step_success'])}/"
             f"{gpu['episodes']} (zero motion)."
         )
-    if cpu:
-        lines.append(
-            f"SimplerEnv {cpu['task']} on cpu physics ({render} render), one env: build {cpu['build_s']:.1f} s, "
-            f"{cpu['steps_per_s']:.1f} steps/s, {cpu['episode_s']:.1f} s/episode."
-        )
-    if "gpu_vs_cpu_env_steps" in sim:
         lines.append(f"GPU vs CPU physics: {sim['gpu_vs_cpu_env_steps']:.1f}x the env steps/s.")
     return lines
 

@@ -37,6 +37,7 @@ H, W = 24, 32  # observation size: the 480x640 frame is resized, as on the real 
 SHORT = 5  # steps per episode
 EPISODES = 4  # episodes_per_task: 6 rollouts wrap around the ids
 SEED = 1000  # lerobot-eval's default --seed
+PATTERN = (torch.arange(480 * 640 * 3).reshape(480, 640, 3) % 199).to(torch.uint8)  # the fake's frame
 SUCCESS_X = (0.30, 0.33)  # the fake's success: the EE's x inside this window (passed through, or stopped in)
 
 
@@ -97,9 +98,8 @@ class FakeManiSkill:
         return torch.stack([half.cos(), torch.zeros_like(half), torch.zeros_like(half), half.sin()], 1)
 
     def _obs(self):
-        pattern = torch.arange(480 * 640 * 3, dtype=torch.int64).reshape(480, 640, 3) % 199
-        level = (self.p[:, 0] * 1000).long() % 50
-        rgb = ((pattern[None] + level[:, None, None, None]) % 256).to(torch.uint8)
+        level = (self.p[:, 0] * 1000).long().to(torch.uint8) % 50
+        rgb = PATTERN[None] + level[:, None, None, None]  # < 199 + 50: no uint8 wrap-around
         return {"sensor_data": {"3rd_view_camera": {"rgb": rgb}}, "agent": {"qpos": self.qpos.clone()}}
 
 
@@ -205,6 +205,51 @@ def test_gpu_path_plays_the_cpu_paths_episodes_through_lerobot_eval(fakes, n_env
         assert got[key] == want[key], key
     # The toy episodes all pass through the success window; one of six ends inside it: the rules differ.
     assert got["sum_rewards"] == [1.0] + [0.0] * 5 and got["successes"] == [True] * 6
+
+
+def test_lerobot_eval_policy_gives_the_cpu_paths_records_and_videos(fakes, tmp_path):
+    """LeRobot's own eval_policy (lerobot-eval's per-task loop): per-episode records and episode data."""
+    from lerobot.configs.types import FeatureType, PolicyFeature
+    from lerobot.policies.act.configuration_act import ACTConfig
+    from lerobot.policies.act.modeling_act import ACTPolicy
+    from lerobot.processor import PolicyProcessorPipeline
+    from lerobot.processor.converters import policy_action_to_transition, transition_to_policy_action
+    from lerobot.scripts.lerobot_eval import eval_policy
+
+    class Policy(ACTPolicy):
+        def reset(self):
+            pass
+
+        def select_action(self, batch):
+            return StatePolicy().select_action(batch)
+
+    features = {"observation.environment_state": PolicyFeature(FeatureType.ENV, (7,))}  # never read
+    policy = Policy(ACTConfig(input_features=features, device="cpu", dim_model=8, n_heads=1,
+        dim_feedforward=8, n_encoder_layers=1, n_decoder_layers=1, use_vae=False, chunk_size=1, n_action_steps=1,
+        output_features={"action": PolicyFeature(FeatureType.ACTION, (7,))}))  # fmt: skip
+    identity_pipe = PolicyProcessorPipeline(steps=[])
+    actions = PolicyProcessorPipeline(
+        steps=[], to_transition=policy_action_to_transition, to_output=transition_to_policy_action
+    )
+    infos = {}
+    for backend in ("gpu", "cpu"):
+        infos[backend] = eval_policy(
+            make_vec(backend, 2), policy, identity_pipe, identity_pipe, identity_pipe, actions, n_episodes=5,
+            max_episodes_rendered=3, videos_dir=tmp_path / backend, return_episode_data=True, start_seed=SEED,
+        )  # fmt: skip
+    gpu, cpu = infos["gpu"], infos["cpu"]
+    assert gpu["per_episode"] == cpu["per_episode"]
+    assert [e["seed"] for e in gpu["per_episode"]] == [1000, 1001, 1002, 1003, 1004]
+    assert [e["sum_reward"] for e in gpu["per_episode"]] == [1.0, 0.0, 0.0, 0.0, 0.0]
+    assert gpu["aggregated"]["pc_success"] == cpu["aggregated"]["pc_success"] == 100.0
+    assert (
+        gpu["episodes"].keys() == cpu["episodes"].keys() and "observation.images.image_0" in gpu["episodes"]
+    )
+    for key, value in gpu["episodes"].items():
+        assert value.dtype == cpu["episodes"][key].dtype and torch.equal(value, cpu["episodes"][key]), key
+    assert len(gpu["video_paths"]) == 3 and all(Path(p).stat().st_size > 1000 for p in gpu["video_paths"])
+    # Rollouts 0..5 in 3 batches of 2 (the sixth is discarded by eval_policy): ids 0,1,2,3,0,1.
+    assert fakes[0].reset_calls == [([1000, 1001], [0, 1]), ([1002, 1003], [2, 3]), ([1004, 1005], [0, 1])]
 
 
 def test_success_is_judged_on_the_final_step(fakes):
@@ -366,7 +411,7 @@ def test_an_unknown_sim_backend_is_refused_at_parse_time():
         SimplerWidowXBatchedEnv("carrot", sim_backend="cpu")
 
 
-def test_the_gpu_suites_simpler_stage_runs_the_batched_env(fakes, tmp_path):
+def test_the_gpu_suites_simpler_stage_runs_the_batched_env(fakes, tmp_path, monkeypatch):
     sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "benchmarks"))
     import gpu_suite
 
@@ -374,6 +419,7 @@ def test_the_gpu_suites_simpler_stage_runs_the_batched_env(fakes, tmp_path):
         stages=["simpler"], simpler_episodes=2, simpler_num_envs=3, asset_dir=str(SHARED_ASSETS),
         output_dir=tmp_path, device="cpu", render_backend="cpu",
     )  # fmt: skip
+    assert gpu_suite.gpu_sim_backend(cfg) == "gpu"  # auto, and torch (told so by the fixture) sees CUDA
     out = gpu_suite.simpler_stage(cfg)
     cpu_fake, gpu_fake = fakes  # the CPU-physics env first, then one batched env of 3
     assert cpu_fake.num_envs == 1 and gpu_fake.num_envs == 3 and gpu_fake.sim_backend == "physx_cuda"
@@ -385,10 +431,20 @@ def test_the_gpu_suites_simpler_stage_runs_the_batched_env(fakes, tmp_path):
     assert gpu["episodes"] == 6 and gpu["episode_ids"] == [0, 1, 2, 3, 4, 5]
     assert gpu["final_step_success"][3:] == gpu_fake.success_log[-1].tolist()
     assert gpu["env_steps_per_s"] == pytest.approx(3 * gpu["batch_steps_per_s"])
-    assert out["cpu_sim"]["steps"] == 120 and out["gpu_vs_cpu_env_steps"] > 0
+    assert out["task"] == "carrot" and out["steps"] == 120 and out["gpu_vs_cpu_env_steps"] > 0
     text = "\n".join(gpu_suite.simpler_lines(out, "cpu"))
     assert "SimplerEnv carrot on gpu physics (cpu render), 3 episodes in one env" in text
     assert "GPU vs CPU physics" in text and "SimplerEnv carrot on cpu physics" in text
     assert gpu_suite.simpler_lines(None, "gpu") == []
-    with pytest.raises(ValueError, match="--env.sim_backend must be one of"):
+
+    with pytest.raises(ValueError, match="--simpler_sim_backend must be one of"):
         gpu_suite.GpuSuiteConfig(simpler_sim_backend="tpu")
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    with pytest.raises(RuntimeError, match=r"^--simpler_sim_backend=gpu needs a CUDA GPU"):
+        gpu_suite.GpuSuiteConfig(stages=["simpler"], simpler_sim_backend="gpu")
+    assert gpu_suite.GpuSuiteConfig(stages=["salt"], simpler_sim_backend="gpu").stages == ["salt"]  # no stage
+    assert gpu_suite.gpu_sim_backend(cfg) is None  # auto without CUDA: the CPU-physics episodes only
+    assert (
+        gpu_suite.gpu_sim_backend(gpu_suite.GpuSuiteConfig(stages=["salt"], simpler_sim_backend="cpu"))
+        is None
+    )

@@ -52,14 +52,14 @@ GPU_SIM_BACKENDS = ("gpu", "physx_cuda")
 _SUB_ENV_ATTRS = ("task", "task_description", "_max_episode_steps", "render_mode", "metadata")
 
 
-def check_sim_backend(sim_backend: str, *, need_cuda: bool = True) -> None:
-    """Raise a one-line error for an unknown ``--env.sim_backend``, or a GPU one where torch sees no CUDA."""
+def check_sim_backend(sim_backend: str, *, need_cuda: bool = True, flag: str = "--env.sim_backend") -> None:
+    """Raise a one-line error naming ``flag`` for an unknown backend, or a GPU one where torch sees no CUDA."""
     if sim_backend not in SIM_BACKENDS:
-        raise ValueError(f"--env.sim_backend must be one of {list(SIM_BACKENDS)}, got '{sim_backend}'")
+        raise ValueError(f"{flag} must be one of {list(SIM_BACKENDS)}, got '{sim_backend}'")
     if need_cuda and sim_backend in GPU_SIM_BACKENDS and not torch.cuda.is_available():
         raise RuntimeError(
-            f"--env.sim_backend={sim_backend} needs a CUDA GPU, but torch.cuda.is_available() is False on "
-            "this machine: use --env.sim_backend=cpu (the default)"
+            f"{flag}={sim_backend} needs a CUDA GPU, but torch.cuda.is_available() is False on this machine: "
+            f"use {flag}=cpu (the default)"
         )
 
 
