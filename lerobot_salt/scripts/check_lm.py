@@ -28,6 +28,7 @@ from lerobot_salt.data.reading import episode_instructions
 from lerobot_salt.data.verbs import VerbLabels
 from lerobot_salt.lm.prefix_check import oracle_prefix_drop
 from lerobot_salt.lm.soft_prefix import DEFAULT_PROMPT, load_frozen_lm
+from lerobot_salt.scripts import run_cli
 from lerobot_salt.threads import configure_threads, lm_work
 
 
@@ -91,7 +92,7 @@ def check_lm(cfg: CheckLMConfig) -> dict:
 def main() -> None:
     """Console entry point ``lerobot-salt-check-lm``."""
     init_logging()
-    check_lm()
+    run_cli(check_lm)
 
 
 if __name__ == "__main__":

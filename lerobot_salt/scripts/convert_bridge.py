@@ -45,6 +45,7 @@ import draccus
 from lerobot.utils.utils import init_logging
 
 from lerobot_salt.data.bridge import BridgeConvertConfig, convert_lerobot_v21, convert_rlds
+from lerobot_salt.scripts import run_cli
 
 logger = logging.getLogger(__name__)
 
@@ -71,7 +72,7 @@ def push_dataset(cfg: BridgeConvertConfig) -> None:
 
 
 @draccus.wrap()
-def main(cfg: BridgeConvertConfig) -> None:
+def convert_bridge(cfg: BridgeConvertConfig) -> None:
     """Run the conversion the config's ``source`` names, then the upload when ``--push_to_hub``."""
     init_logging()
     # Video encoding is quiet: SVT-AV1 (LeRobot's encoder) prints ~15 "Svt[info]" lines per video file unless
@@ -86,6 +87,11 @@ def main(cfg: BridgeConvertConfig) -> None:
         convert_lerobot_v21(cfg)
     if cfg.push_to_hub:
         push_dataset(cfg)
+
+
+def main() -> None:
+    """Console entry point ``lerobot-salt-convert-bridge``."""
+    run_cli(convert_bridge)
 
 
 if __name__ == "__main__":

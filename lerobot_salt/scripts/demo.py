@@ -98,6 +98,7 @@ from lerobot_salt.data.verbs import LABELS_FILE
 from lerobot_salt.envs.synthetic.env import resolve_verbs
 from lerobot_salt.lm.builder import BUILD_INFO_NAME, LMPretrainConfig, ensure_instruction_lm
 from lerobot_salt.policies.salt_minivla.backbones import build_tiny_vision_towers
+from lerobot_salt.scripts import run_cli
 from lerobot_salt.threads import configure_threads
 from lerobot_salt.tokenizers import BinConfig, FastConfig, VQVAEConfig
 from lerobot_salt.tokenizers.salt import AlignConfig, SaltConfig
@@ -854,7 +855,7 @@ def demo(cfg: DemoConfig) -> dict[str, Path]:
 def main() -> None:
     """Console entry point ``lerobot-salt-demo``."""
     init_logging()
-    demo()
+    run_cli(demo)
 
 
 if __name__ == "__main__":

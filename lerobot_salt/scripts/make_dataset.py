@@ -24,17 +24,16 @@ Output: the dataset at ``output_dir`` (load it with ``LeRobotDataset(repo_id, ro
 """
 
 import logging
-import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from draccus.utils import ParsingError
 from lerobot.configs import parser
 from lerobot.utils.utils import init_logging
 
 from lerobot_salt.analysis.dataset_summary import format_summary, write_summary
 from lerobot_salt.data.synthetic import SyntheticConfig, make_dataset
+from lerobot_salt.scripts import run_cli
 
 
 @dataclass
@@ -68,12 +67,7 @@ def make_synthetic_dataset(cfg: MakeDatasetConfig) -> dict:
 def main() -> None:
     """Console entry point ``lerobot-salt-make-dataset``; a bad option exits with its one-line message."""
     init_logging()
-    try:
-        make_synthetic_dataset()
-    except ParsingError as e:  # draccus hides the config's ValueError behind "Couldn't instantiate class ..."
-        if isinstance(e.__cause__, ValueError):
-            sys.exit(f"lerobot-salt-make-dataset: error: {e.__cause__}")
-        raise
+    run_cli(make_synthetic_dataset)
 
 
 if __name__ == "__main__":

@@ -30,6 +30,7 @@ from lerobot_salt.envs.simpler_report import (
     summarize_eval_info,
     write_report,
 )
+from lerobot_salt.scripts import run_cli
 
 
 @dataclass
@@ -64,7 +65,7 @@ def simpler_report(cfg: SimplerReportConfig) -> dict:
 def main() -> None:
     """Console entry point ``lerobot-salt-simpler-report``."""
     init_logging()
-    simpler_report()
+    run_cli(simpler_report)
 
 
 if __name__ == "__main__":

@@ -199,8 +199,10 @@ def main() -> None:
     from lerobot.configs import parser
     from lerobot.utils.utils import init_logging
 
+    from lerobot_salt.scripts import run_cli
+
     init_logging()
-    parser.wrap()(closed_loop_report)()
+    run_cli(parser.wrap()(closed_loop_report))
 
 
 if __name__ == "__main__":
