@@ -64,6 +64,7 @@ from torch import nn
 from tqdm import tqdm
 
 from lerobot_salt.atomic import atomic_save_figure, atomic_write_json, chmod_like_umask, staged_directory
+from lerobot_salt.data.reading import ActionDatasetConfig
 from lerobot_salt.optim import warmup_cosine_lr
 from lerobot_salt.tokenizers.base import (
     CONFIG_NAME,
@@ -112,16 +113,14 @@ def trained_types() -> list[str]:
 
 
 # ================================================================================================ configs
+# The dataset reader's --dataset.* options (repo_id, root, action_key: same flags, same order), with a required
+# repo_id (`field()`: a bare annotation would inherit ActionDatasetConfig's default), plus which episodes.
 @dataclass
-class TokenizerDatasetConfig:
+class TokenizerDatasetConfig(ActionDatasetConfig):
     """Which dataset and which of its episodes to train on."""
 
     # Dataset repo id (``user/name``; any name for a local dataset given by ``root``).
-    repo_id: str
-    # Local dataset directory (holding meta/info.json); None uses LeRobot's cache / the Hub.
-    root: str | None = None
-    # The action feature to tokenize.
-    action_key: str = "action"
+    repo_id: str = field()
     # Episode indices to use (None: all).
     episodes: list[int] | None = None
     # Fraction of episodes held out for reconstruction metrics (the paper: 0.1).
