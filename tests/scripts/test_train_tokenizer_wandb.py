@@ -1,6 +1,7 @@
 """Weights & Biases logging of lerobot-salt-train-tokenizer, checked in the offline run files (no network)."""
 
 import json
+import time
 from pathlib import Path
 
 import pytest
@@ -19,14 +20,27 @@ def offline_wandb(tmp_path, monkeypatch):
     monkeypatch.delenv("WANDB_API_KEY", raising=False)
 
 
-def read_offline_run(run_file: Path) -> dict:
-    """The run, config, history rows (by step), summary and artifact records of an offline ``.wandb`` file."""
+def read_offline_run(run_file: Path, timeout_s: float = 60.0) -> dict:
+    """The run, config, history rows (by step), summary and artifact records of an offline ``.wandb`` file.
+
+    The file is written by W&B's own service process, which may still be flushing it when ``finish()`` has
+    returned to the (in-process) CLI; so it is read again until it holds the run's ``exit`` record (the last one
+    a finished run writes), for at most ``timeout_s`` seconds.
+    """
+    deadline = time.monotonic() + timeout_s
+    while not (out := _scan_offline_run(run_file))["exited"] and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert out["exited"], f"{run_file}: no exit record after {timeout_s} s"
+    return out
+
+
+def _scan_offline_run(run_file: Path) -> dict:
     from wandb.proto import wandb_internal_pb2 as pb
     from wandb.sdk.internal import datastore
 
     store = datastore.DataStore()
     store.open_for_scan(str(run_file))
-    out = {"run": None, "history": {}, "summary": {}, "artifacts": []}
+    out = {"run": None, "history": {}, "summary": {}, "artifacts": [], "exited": False}
     while (data := store.scan_data()) is not None:
         record = pb.Record()
         record.ParseFromString(data)
@@ -42,6 +56,8 @@ def read_offline_run(run_file: Path) -> dict:
             )
         elif kind == "artifact":
             out["artifacts"].append(record.artifact)
+        elif kind == "exit":
+            out["exited"] = True
     return out
 
 
