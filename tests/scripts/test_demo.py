@@ -15,7 +15,7 @@ from lerobot_salt.data.reading import split_episodes
 from lerobot_salt.data.synthetic import EVAL_SEED
 from lerobot_salt.data.verbs import VerbLabels
 from lerobot_salt.envs.simpler_report import wilson_interval
-from lerobot_salt.scripts import demo
+from lerobot_salt.scripts import TRACEBACK_ENV, demo
 
 TINY = ["--dataset.num_episodes=40", "--dataset.image_size=32", "--dataset.min_episodes_per_verb=4",
         "--dataset.verbs=[put,move,push,flip]", "--dataset.num_workers=0",
@@ -47,7 +47,10 @@ def _baseline_l1(root, episodes, frames: int, chunk: int = 8) -> float:
 
 
 def _run(monkeypatch, *args: str) -> None:
+    """``lerobot-salt-demo *args`` in this process; a refusal raises its own exception (scripts.run_cli would print
+    it as one line and exit 1: that form is tests/scripts/test_config_errors.py's)."""
     monkeypatch.setattr(sys, "argv", ["lerobot-salt-demo", *args])
+    monkeypatch.setenv(TRACEBACK_ENV, "1")
     demo.main()
 
 
@@ -197,6 +200,29 @@ def test_demo_runs_every_stage_and_resumes(tmp_path, monkeypatch, capsys):
             "--closed_loop.episodes_per_verb=3",
             "--stages=[closed_loop]",
         )
+    assert (out / "closed_loop" / "report.json").stat().st_mtime_ns == stamps[outputs[-2]]
+    # As users run it (no traceback switch): the same refusal is one line on stderr and exit status 1.
+    capsys.readouterr()
+    monkeypatch.setattr(
+        sys,
+        "argv",
+        [
+            "lerobot-salt-demo",
+            f"--output_dir={out}",
+            *TINY,
+            "--closed_loop.episodes_per_verb=3",
+            "--stages=[closed_loop]",
+        ],
+    )
+    monkeypatch.delenv(TRACEBACK_ENV)
+    with pytest.raises(SystemExit) as exit_info:
+        demo.main()
+    assert exit_info.value.code == 1
+    (line,) = capsys.readouterr().err.strip().splitlines()[-1:]
+    assert (
+        line.startswith("error: ")
+        and "closed_loop was made from other data (episodes_per_verb 2 (now 3))" in line
+    )
     assert (out / "closed_loop" / "report.json").stat().st_mtime_ns == stamps[outputs[-2]]
 
     with pytest.raises(
