@@ -40,9 +40,10 @@ from lerobot_salt.envs.simpler.conversions import (
     BRIDGE_ACTION_LOW,
     bridge_state_from_ee_pose,
     bridge_to_maniskill_action,
+    observation_space,
     resize_rgb,
 )
-from lerobot_salt.envs.simpler.maniskill import CAMERA, make_maniskill_env
+from lerobot_salt.envs.simpler.maniskill import CAMERA, check_instruction, make_maniskill_env
 from lerobot_salt.envs.simpler.tasks import CONTROL_FPS, SIMPLER_TASKS, resolve_tasks
 
 # --env.sim_backend values: ManiSkill's CPU PhysX (one env per process, today's path) or its GPU PhysX.
@@ -125,14 +126,7 @@ class SimplerWidowXBatchedEnv(gym.vector.VectorEnv):
         self._episodes: list[dict[str, Any]] | None = None
         self._needs_reset = False  # the episodes ended: the next step resets first (next-step autoreset)
         self._last_frames = np.zeros((num_envs, 480, 640, 3), dtype=np.uint8)
-        self.single_observation_space = spaces.Dict(
-            {
-                "pixels": spaces.Dict(
-                    {image_key: spaces.Box(0, 255, (observation_height, observation_width, 3), np.uint8)}
-                ),
-                "agent_pos": spaces.Box(-np.inf, np.inf, (7,), np.float32),
-            }
-        )
+        self.single_observation_space = observation_space(image_key, observation_height, observation_width)
         self.single_action_space = spaces.Box(BRIDGE_ACTION_LOW, BRIDGE_ACTION_HIGH, dtype=np.float32)
         self.observation_space = batch_space(self.single_observation_space, num_envs)
         self.action_space = batch_space(self.single_action_space, num_envs)
@@ -149,12 +143,7 @@ class SimplerWidowXBatchedEnv(gym.vector.VectorEnv):
                 num_envs=self.num_envs,
                 sim_backend=self._sim_backend,
             )
-            instruction = self._env.unwrapped.get_language_instruction()[0]
-            if instruction != self.task_description:
-                raise RuntimeError(
-                    f"ManiSkill's '{self.task}' instruction is {instruction!r}, "
-                    f"expected {self.task_description!r}"
-                )
+            check_instruction(self._env, self.task)
         return self._env
 
     def reset(self, *, seed: int | Sequence[int | None] | None = None, options: dict | None = None):

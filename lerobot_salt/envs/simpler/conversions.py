@@ -18,6 +18,7 @@ Conventions (both robots share the WidowX ``base_link`` frame: x forward, y left
 from __future__ import annotations
 
 import numpy as np
+from gymnasium import spaces
 
 from lerobot_salt.envs.simpler.rotations import (
     euler_sxyz_to_matrix,
@@ -88,3 +89,17 @@ def resize_rgb(image: np.ndarray, height: int, width: int) -> np.ndarray:
     import cv2  # opencv-python-headless, a LeRobot dependency
 
     return cv2.resize(image, (width, height), interpolation=cv2.INTER_AREA)
+
+
+def observation_space(image_key: str, height: int, width: int) -> spaces.Dict:
+    """One env's observation format, as the functions above produce it.
+
+    The resized camera image under ``pixels/<image_key>`` (uint8, (height, width, 3)) and the BridgeV2 state as
+    ``agent_pos`` (7 floats).
+    """
+    return spaces.Dict(
+        {
+            "pixels": spaces.Dict({image_key: spaces.Box(0, 255, (height, width, 3), np.uint8)}),
+            "agent_pos": spaces.Box(-np.inf, np.inf, (7,), np.float32),
+        }
+    )

@@ -18,9 +18,10 @@ from lerobot_salt.envs.simpler.conversions import (
     BRIDGE_ACTION_LOW,
     bridge_state_from_ee_pose,
     bridge_to_maniskill_action,
+    observation_space,
     resize_rgb,
 )
-from lerobot_salt.envs.simpler.maniskill import CAMERA, make_maniskill_env
+from lerobot_salt.envs.simpler.maniskill import CAMERA, check_instruction, make_maniskill_env
 from lerobot_salt.envs.simpler.tasks import CONTROL_FPS, SIMPLER_TASKS, resolve_tasks
 
 
@@ -72,14 +73,7 @@ class SimplerWidowXEnv(gym.Env):
         self._rollouts = 0  # plain resets so far: the schedule position
         self._episode: dict[str, Any] | None = None
         self._last_frame = np.zeros((480, 640, 3), dtype=np.uint8)
-        self.observation_space = spaces.Dict(
-            {
-                "pixels": spaces.Dict(
-                    {image_key: spaces.Box(0, 255, (observation_height, observation_width, 3), np.uint8)}
-                ),
-                "agent_pos": spaces.Box(-np.inf, np.inf, (7,), np.float32),
-            }
-        )
+        self.observation_space = observation_space(image_key, observation_height, observation_width)
         self.action_space = spaces.Box(BRIDGE_ACTION_LOW, BRIDGE_ACTION_HIGH, dtype=np.float32)
 
     @property
@@ -90,12 +84,7 @@ class SimplerWidowXEnv(gym.Env):
             self._env = make_maniskill_env(
                 self.task, asset_root, self._render_backend, self._max_episode_steps
             )
-            instruction = self._env.unwrapped.get_language_instruction()[0]
-            if instruction != self.task_description:
-                raise RuntimeError(
-                    f"ManiSkill's '{self.task}' instruction is {instruction!r}, "
-                    f"expected {self.task_description!r}"
-                )
+            check_instruction(self._env, self.task)
         return self._env
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):

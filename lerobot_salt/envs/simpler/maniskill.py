@@ -105,6 +105,14 @@ def make_maniskill_env(
     return env
 
 
+def check_instruction(env: gym.Env, task: str) -> None:
+    """Refuse a built env whose language instruction is not the task's (the policy would be prompted wrongly)."""
+    instruction = env.unwrapped.get_language_instruction()[0]
+    expected = SIMPLER_TASKS[task].instruction
+    if instruction != expected:
+        raise RuntimeError(f"ManiSkill's '{task}' instruction is {instruction!r}, expected {expected!r}")
+
+
 _RENDER_ANCHORS: dict[str, Any] = {}
 
 
